@@ -80,7 +80,7 @@ def _device(name: str) -> torch.device:
 def measure_model(checkpoint: Path, cfg: DictConfig, frames: int, height: int, width: int) -> dict[str, float]:
     """Parameter count (M) and windowed-inference time per frame (ms) on a random clip."""
     from ppmstereo.evaluation.inference import windowed_inference
-    from ppmstereo.training.checkpoint import build_model_from_checkpoint
+    from ppmstereo.checkpoint import build_model_from_checkpoint
 
     device = _device(cfg.eval.device)
     model, _ = build_model_from_checkpoint(checkpoint, device)

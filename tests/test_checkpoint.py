@@ -1,4 +1,4 @@
-"""Checkpoints: atomic save, clear errors, RNG round trip, explicit fine-tuning init."""
+"""Checkpoints: atomic save, clear errors, strict loading, RNG round trip, fine-tuning init."""
 
 import random
 
@@ -7,16 +7,23 @@ import pytest
 import torch
 from torch import nn
 
-from ppmstereo.cli import UserError
-from ppmstereo.training.checkpoint import (
+import ppmstereo.checkpoint as ckpt
+import ppmstereo.model
+import ppmstereo.training.checkpoint as training_ckpt
+from ppmstereo.checkpoint import (
     CheckpointError,
-    capture_rng_state,
+    build_model_from_checkpoint,
+    format_keys,
     load_checkpoint,
     load_pretrained,
-    restore_rng_state,
+    load_state_dict_strict,
     save_checkpoint,
+    save_model_checkpoint,
     unwrap_model,
 )
+from ppmstereo.cli import UserError
+from ppmstereo.config import load_config
+from ppmstereo.training.checkpoint import capture_rng_state, restore_rng_state
 
 
 class _Small(nn.Module):
@@ -117,3 +124,103 @@ def test_unwrap_model():
     wrapper = nn.Module()
     wrapper.module = inner
     assert unwrap_model(wrapper) is inner
+
+
+# ---- the shared module: old import path, strict loading, self-describing weights ---------------
+
+
+def test_old_import_path_re_exports_the_same_functions():
+    for name in (
+        "save_checkpoint",
+        "load_checkpoint",
+        "build_model_from_checkpoint",
+        "load_pretrained",
+        "CheckpointError",
+        "unwrap_model",
+        "compare_state_dict",
+        "stored_config",
+    ):
+        assert getattr(training_ckpt, name) is getattr(ckpt, name), name
+
+
+def _one_line(exc_info) -> str:
+    message = str(exc_info.value)
+    assert "\n" not in message
+    return message
+
+
+def test_strict_load_errors_count_and_list_keys():
+    with pytest.raises(CheckpointError) as exc:
+        load_state_dict_strict(_Small(extra=True), _Small().state_dict(), "weights w.pt")
+    assert (
+        _one_line(exc) == "weights w.pt does not fit the model: 2 missing [head.bias, head.weight]"
+    )
+    bad = _Small(extra=True).state_dict()
+    bad["a.weight"] = torch.zeros(4, 5)
+    with pytest.raises(CheckpointError) as exc:
+        load_state_dict_strict(_Small(), bad, "weights w.pt")
+    assert (
+        "2 unexpected [head.bias, head.weight]; 1 mismatched [a.weight: checkpoint (4, 5) vs model (4, 3)]"
+        in _one_line(exc)
+    )
+    model = _Small()
+    wrapper = nn.Module()
+    wrapper.module = model
+    src = _Small().state_dict()
+    load_state_dict_strict(wrapper, src, "weights")  # loads into the unwrapped model
+    assert torch.equal(model.a.weight, src["a.weight"])
+
+
+def test_long_key_lists_are_truncated_with_a_count():
+    keys = [f"k{i}" for i in range(9)]
+    assert format_keys(keys) == "k0, k1, k2, k3, k4, ... (9 in all)"
+    assert format_keys(keys[:3]) == "k0, k1, k2"
+
+
+def _tiny_cfg():
+    from pathlib import Path
+
+    return load_config(
+        str(Path(__file__).resolve().parents[1] / "configs/model/ppmstereo_tiny.yaml")
+    )
+
+
+def test_model_checkpoint_round_trip_and_strict_rebuild(tmp_path, monkeypatch):
+    """save_model_checkpoint -> build_model_from_checkpoint, with a stand-in builder."""
+    monkeypatch.setattr(ppmstereo.model, "build_model", lambda model_cfg: _Small())
+    cfg = _tiny_cfg()
+    src = _Small()
+    path = save_model_checkpoint(
+        tmp_path / "w.pt", src.state_dict(), cfg, converted_from={"arch": "toy"}
+    )
+    payload = load_checkpoint(path)
+    assert (
+        payload["converted_from"] == {"arch": "toy"}
+        and payload["config"]["model"]["hidden_dim"] == cfg.model.hidden_dim
+    )
+    model, stored = build_model_from_checkpoint(path)
+    assert not model.training and torch.equal(model.b.weight, src.b.weight)
+    assert stored.model == cfg.model
+    partial = {k: v for k, v in src.state_dict().items() if k != "b.bias"}
+    save_model_checkpoint(tmp_path / "partial.pt", partial, cfg)
+    with pytest.raises(CheckpointError) as exc:
+        build_model_from_checkpoint(tmp_path / "partial.pt")
+    assert "partial.pt" in _one_line(exc) and "1 missing [b.bias]" in _one_line(exc)
+    with pytest.raises(ValueError, match="reserved"):
+        save_model_checkpoint(tmp_path / "x.pt", partial, cfg, model={})
+
+
+def test_init_weights_from_a_converted_checkpoint_is_strict(tmp_path):
+    cfg = _tiny_cfg()
+    path = save_model_checkpoint(
+        tmp_path / "conv.pt", _Small().state_dict(), cfg, converted_from={"arch": "dynamicstereo"}
+    )
+    assert load_pretrained(_Small(), path) == {"missing": [], "unexpected": [], "mismatched": []}
+    with pytest.raises(CheckpointError) as exc:
+        load_pretrained(_Small(extra=True), path)
+    message = _one_line(exc)
+    assert "2 missing [head.bias, head.weight]" in message
+    assert (
+        "its weights are the dynamicstereo preset's: train with configs/model/dynamicstereo.yaml"
+        in message
+    )

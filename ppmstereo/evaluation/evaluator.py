@@ -101,7 +101,7 @@ def build_predictor(cfg: DictConfig, device: torch.device, checkpoint: Optional[
     ev = cfg.eval
     method = ev.method
     if method == "model":
-        from ppmstereo.training.checkpoint import build_model_from_checkpoint
+        from ppmstereo.checkpoint import build_model_from_checkpoint
 
         model, _ = build_model_from_checkpoint(checkpoint, device)
         if ev.inference == "streaming":

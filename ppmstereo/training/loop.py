@@ -26,14 +26,14 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from ppmstereo.cli import UserError
-from ppmstereo.training.checkpoint import (
-    capture_rng_state,
+from ppmstereo.checkpoint import (
     load_checkpoint,
     load_pretrained,
-    restore_rng_state,
+    load_state_dict_strict,
     save_checkpoint,
     unwrap_model,
 )
+from ppmstereo.training.checkpoint import capture_rng_state, restore_rng_state
 from ppmstereo.training.distributed import (
     DistInfo,
     ResumableShardSampler,
@@ -231,7 +231,7 @@ def restore_or_init(tr: Trainer) -> TrainState:
 def _restore(tr: Trainer, payload: dict, path: Path) -> TrainState:
     """Load every piece of training state from a checkpoint payload."""
     _warn_config_changes(tr, payload.get("config", {}))
-    tr.bare_model.load_state_dict(payload["model"], strict=True)
+    load_state_dict_strict(tr.bare_model, payload["model"], f"checkpoint {path}")
     tr.optimizer.load_state_dict(payload["optimizer"])
     _restore_schedule(tr, payload["scheduler"], int(payload["step"]))
     if tr.scaler is not None and payload.get("scaler") is not None:
