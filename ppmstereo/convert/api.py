@@ -1,0 +1,187 @@
+"""``convert_checkpoint``: a released checkpoint file -> a self-describing checkpoint of ours.
+
+Steps, each failing with one line that names the file and the keys:
+
+1. read the released file (:func:`~ppmstereo.convert.released.read_released_state_dict`);
+2. check it against the architecture's manifest (same names, same shapes);
+3. build our model from the architecture's preset (``configs/model/<arch>.yaml``);
+4. map every tensor onto it (:func:`~ppmstereo.convert.mapping.convert_state_dict`) and load
+   the result strictly, which proves that ``build_model_from_checkpoint`` will accept it;
+5. write it atomically with the resolved config and a ``converted_from`` record.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence, Union
+
+import torch
+from omegaconf import DictConfig
+
+from ppmstereo.checkpoint import (
+    describe_key_report,
+    first_line,
+    load_state_dict_strict,
+    save_model_checkpoint,
+)
+from ppmstereo.config import load_config
+from ppmstereo.convert.errors import ConversionError
+from ppmstereo.convert.manifest import MANIFESTS_DIR, Manifest, read_manifest
+from ppmstereo.convert.mapping import MappingSpec, convert_state_dict
+from ppmstereo.convert.released import read_released_state_dict
+from ppmstereo.convert.specs import dynamicstereo, ppmstereo_official
+
+PathLike = Union[str, Path]
+
+# The model presets live in the repository's configs/, next to the package.
+PRESETS_DIR = Path(__file__).resolve().parents[2] / "configs" / "model"
+
+
+@dataclass(frozen=True)
+class Architecture:
+    """A released network the converter knows.
+
+    Attributes:
+        name: the ``--arch`` value.
+        spec: its name map and stored-but-unused list.
+        manifest: JSON file listing its released tensors (``convert.manifest`` format).
+        preset: our model config that reproduces it.
+    """
+
+    name: str
+    spec: MappingSpec
+    manifest: Path
+    preset: Path
+
+    def load_manifest(self) -> Manifest:
+        return read_manifest(self.manifest)
+
+
+def _packaged(name: str, spec: MappingSpec) -> Architecture:
+    return Architecture(name, spec, MANIFESTS_DIR / f"{name}.json", PRESETS_DIR / f"{name}.yaml")
+
+
+ARCHS: dict[str, Architecture] = {
+    "ppmstereo_official": _packaged("ppmstereo_official", ppmstereo_official.SPEC),
+    "dynamicstereo": _packaged("dynamicstereo", dynamicstereo.SPEC),
+}
+
+
+def convert_checkpoint(
+    arch: str,
+    src: PathLike,
+    out: PathLike,
+    *,
+    archs: Mapping[str, Architecture] = ARCHS,
+    overrides: Sequence[str] = (),
+) -> Path:
+    """Convert the released checkpoint ``src`` of ``arch`` into our checkpoint ``out``.
+
+    Args:
+        arch: a key of ``archs`` (``ppmstereo_official`` or ``dynamicstereo``).
+        src: the released file (bare state dict, or under ``model`` / ``state_dict``).
+        out: where to write ours; loads with ``build_model_from_checkpoint(out)``,
+            ``evaluate.py checkpoint=out`` and ``train.init_weights=out``.
+        archs: the known architectures (tests pass their own).
+        overrides: ``key=value`` config overrides on top of the preset that do not change the
+            weights' shapes (e.g. ``model.test_iters=10``); stored in the checkpoint's config.
+
+    Returns:
+        ``out`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        ConversionError: one line naming the file, the architecture and the keys at fault.
+    """
+    architecture = get_architecture(arch, archs)
+    src = Path(src)
+    released = read_released_state_dict(src)
+    manifest = architecture.load_manifest()
+    check_against_manifest(released, manifest, src, arch)
+    cfg = load_config(str(_existing(architecture.preset, arch)), overrides)
+    model = _build(cfg, architecture.preset)
+    converted = convert_state_dict(released, architecture.spec, model.state_dict())
+    load_state_dict_strict(model, converted, f"converted {src} ({arch})")
+    record = conversion_record(src, architecture, manifest)
+    return save_model_checkpoint(out, converted, cfg, converted_from=record)
+
+
+def get_architecture(arch: str, archs: Mapping[str, Architecture] = ARCHS) -> Architecture:
+    """``archs[arch]``, or a one-line error listing the known names."""
+    if arch not in archs:
+        raise ConversionError(f"unknown architecture {arch!r}; known: {sorted(archs)}")
+    return archs[arch]
+
+
+def check_against_manifest(
+    released: Mapping[str, torch.Tensor], manifest: Manifest, src: PathLike, arch: str
+) -> None:
+    """The released names and shapes must be exactly the manifest's (dtypes may differ)."""
+    want = manifest.shapes()
+    report = {
+        "missing": [n for n in want if n not in released],
+        "unexpected": sorted(n for n in released if n not in want),
+        "mismatched": [
+            f"{n}: file {tuple(t.shape)} vs manifest {want[n]}"
+            for n, t in released.items()
+            if n in want and tuple(t.shape) != want[n]
+        ],
+    }
+    if any(report.values()):
+        raise ConversionError(
+            f"{src} is not the released {arch} network ({manifest.num_tensors} tensors): "
+            f"{describe_key_report(report)}"
+        )
+
+
+def conversion_record(
+    src: Path, architecture: Architecture, manifest: Manifest
+) -> dict[str, object]:
+    """The ``converted_from`` entry of a converted checkpoint (every ``unused`` name was present)."""
+    return {
+        "file": src.name,
+        "sha256": sha256_of(src),
+        "arch": architecture.name,
+        "manifest": manifest.source,
+        "spec": architecture.spec.name,
+        "num_released_tensors": manifest.num_tensors,
+        "dropped_unused": sorted(architecture.spec.unused_names),
+    }
+
+
+def sha256_of(path: Path, chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file, read in chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(chunk), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _existing(preset: Path, arch: str) -> Path:
+    if not preset.is_file():
+        raise ConversionError(f"model preset of {arch} not found: {preset}")
+    return preset
+
+
+def _build(cfg: DictConfig, preset: Path) -> torch.nn.Module:
+    """Our model of the preset; an invalid combination of sizes is a one-line error."""
+    from ppmstereo.model import build_model  # imported here: reading files needs no model code
+
+    try:
+        return build_model(cfg.model)
+    except ValueError as exc:
+        raise ConversionError(f"model preset {preset} does not build: {first_line(exc)}") from exc
+
+
+__all__ = [
+    "ARCHS",
+    "PRESETS_DIR",
+    "Architecture",
+    "check_against_manifest",
+    "conversion_record",
+    "convert_checkpoint",
+    "get_architecture",
+    "sha256_of",
+]

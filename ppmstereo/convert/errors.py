@@ -1,0 +1,10 @@
+"""The converter's error type."""
+
+from ppmstereo.cli import UserError
+
+
+class ConversionError(UserError):
+    """A released file, a manifest or a name map does not fit: always one line naming the keys."""
+
+
+__all__ = ["ConversionError"]

@@ -1,0 +1,1 @@
+"""Name maps of the released networks, one module per architecture (see ``convert.mapping``)."""
