@@ -8,7 +8,9 @@ from torch import nn
 
 from ppmstereo.evaluation.inference import (
     InputPadder,
+    carry_memory_states,
     streaming_inference,
+    streaming_plan,
     window_plan,
     windowed_inference,
 )
@@ -131,19 +133,101 @@ def test_left_right_mismatch_raises_naming_shapes():
         windowed_inference(Identity(), torch.zeros(4, 3, 20, 30), torch.zeros(4, 3, 20, 31))
 
 
-def test_streaming_carries_memory_states():
-    model = WindowOracle()
-    left = _video(23)
-    out = streaming_inference(model, left, left, kernel_size=10)
-    # equal-length windows (a memory state fits one clip length): the last is [13, 23)
-    assert [(c["start"], c["len"]) for c in model.calls] == [(0, 10), (10, 10), (13, 10)]
-    assert [c["memory"] for c in model.calls] == [None, ("state", 10), ("state", 20)]
-    expected_start = torch.tensor([0] * 10 + [10] * 10 + [13] * 3)
-    value = out[:, 0, 0, 0]
-    assert torch.equal(value % 1000, torch.arange(23, dtype=torch.float32))
-    assert torch.equal(((value % 100000) // 1000).long(), expected_start)
-    short = streaming_inference(WindowOracle(), _video(4), _video(4), kernel_size=10)
-    assert torch.equal(short[:, 0, 0, 0] % 1000, torch.arange(4, dtype=torch.float32))
+class StateOracle(nn.Module):
+    """Stand-in model that checks what :func:`streaming_inference` carries into each window.
+
+    Channel 0 of the left view holds the global frame index. Its output states say which global
+    frames they are about: ``counts[0, t, m] = 1000 * (g_t + 1) + (g_m + 1)`` and
+    ``extra["usage"][0, m] = g_m + 1`` for the window's global frames ``g``. An incoming state must
+    hold, at every position, either that code for the frame now at that position or 0.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.dummy = nn.Parameter(torch.zeros(()))
+        self.calls: list[dict] = []
+
+    def forward(self, left, right, iters=20, memory_states=None):
+        from ppmstereo.memory import MemoryState
+
+        frames = left[0, :, 0, 0, 0].long() + 1  # g + 1 per position
+        t = frames.numel()
+        code = (1000 * frames[:, None] + frames[None, :]).float()[None]
+        usage = frames.float()[None]
+        carried = 0
+        if memory_states is not None:
+            for state in memory_states:
+                assert state.counts.shape == (1, t, t) and state.extra["usage"].shape == (1, t)
+                kept = state.counts != 0
+                assert torch.equal(state.counts[kept], code[kept])  # refers to its own frame
+                used = state.extra["usage"] != 0
+                assert torch.equal(state.extra["usage"][used], usage[used])
+                assert state.iteration == 3 and state.trace == []
+                carried = int(used.sum())
+        self.calls.append({"start": int(frames[0]) - 1, "len": t, "carried": carried})
+        states = [MemoryState(counts=code.clone(), iteration=3, extra={"usage": usage.clone()}, trace=[])]
+        return SimpleNamespace(disparity=left[:, :, :1].clone(), memory_states=states * 3)
+
+
+@pytest.mark.parametrize(
+    "num_frames,kernel,stride,windows,carried",
+    [
+        (23, 10, None, [(0, 10), (10, 10), (13, 10)], [0, 0, 7]),  # default: no overlap but the last
+        (23, 10, 4, [(0, 10), (4, 10), (8, 10), (12, 10), (13, 10)], [0, 6, 6, 6, 9]),
+        (4, 10, None, [(0, 4)], [0]),
+    ],
+)
+def test_streaming_carries_states_onto_the_frames_they_came_from(num_frames, kernel, stride, windows, carried):
+    model = StateOracle()
+    left = _video(num_frames, 32, 32)
+    out = streaming_inference(model, left, left, kernel_size=kernel, stride=stride)
+    assert [(c["start"], c["len"]) for c in model.calls] == windows
+    assert [c["carried"] for c in model.calls] == carried
+    assert torch.equal(out[:, 0, 0, 0], torch.arange(num_frames, dtype=torch.float32))  # each frame once
+
+
+def test_streaming_plan_tiles_every_frame_once():
+    for num_frames in T_VALUES:
+        for kernel, stride in [(20, None), (10, 3), (8, 8), (5, 1), (1, 1)]:
+            plan = streaming_plan(num_frames, kernel, stride)
+            kept = [t for w in plan for t in range(w.keep_start, w.keep_end)]
+            assert kept == list(range(num_frames))
+            assert all(w.end - w.start == min(kernel, num_frames) for w in plan)
+    with pytest.raises(ValueError, match="stride"):
+        streaming_plan(10, 4, 5)
+
+
+def test_carry_memory_states_reindexes_and_drops():
+    from ppmstereo.memory import MemoryState
+
+    g = torch.arange(5, 10) + 1  # old window holds global frames 5..9
+    state = MemoryState(counts=(1000 * g[:, None] + g[None, :]).float()[None], iteration=4,
+                        extra={"usage": g.float()[None], "scalar": torch.ones(1)}, trace=None)
+    (new,) = carry_memory_states([state], shift=3, frames=4)  # new window: frames 8..11
+    assert new.counts.shape == (1, 4, 4) and new.iteration == 4 and new.trace is None
+    assert new.counts[0, 0, 1] == 1000 * 9 + 10  # frame 8 read frame 9: now positions 0 and 1
+    assert torch.equal(new.counts[0, 2:], torch.zeros(2, 4)) and torch.equal(new.counts[0, :, 2:], torch.zeros(4, 2))
+    assert new.extra["usage"].tolist() == [[9.0, 10.0, 0.0, 0.0]]
+    assert torch.equal(new.extra["scalar"], torch.ones(1))
+    assert carry_memory_states(None, 3, 4) is None and carry_memory_states([], 3, 4) is None
+    bad = MemoryState(counts=state.counts, extra={"odd": torch.zeros(1, 3)})
+    with pytest.raises(ValueError, match="odd"):
+        carry_memory_states([bad], 1, 5)
+
+
+def test_predict_clip_unpads_the_confidence_when_the_model_gives_one():
+    from ppmstereo.evaluation.inference import predict_clip
+
+    class WithConfidence(Identity):
+        def forward(self, left, right, iters=20, memory_states=None):
+            out = super().forward(left, right, iters, memory_states)
+            out.confidence = left[:, :, 2:3] / 255.0
+            return out
+
+    left = torch.rand(3, 3, 37, 50) * 255
+    pred = predict_clip(WithConfidence(), left, left, iters=1)
+    assert torch.equal(pred.disparity, left[:, 1:2]) and torch.allclose(pred.confidence, left[:, 2:3] / 255.0)
+    assert predict_clip(Identity(), left, left).confidence is None and pred.memory_states is None
 
 
 def test_real_tiny_model_windowed_and_streaming():

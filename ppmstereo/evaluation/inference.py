@@ -3,13 +3,17 @@
 The model itself sees clips whose sides are multiples of 32; :class:`InputPadder` pads and
 unpads. Long videos run in overlapping windows (:func:`window_plan`, :func:`windowed_inference`,
 DESIGN.md §5) or, optionally, in consecutive windows that carry the memory state
-(:func:`streaming_inference`).
+(:func:`streaming_plan`, :func:`streaming_inference`). What is carried is re-indexed onto the
+next window's frames (:func:`carry_memory_states`): an entry about frame g of the video still
+refers to frame g, and entries about frames the next window does not hold are dropped.
+:func:`predict_clip` is the one padded forward pass both use, for callers that feed frames
+lazily (``scripts/demo.py``).
 """
 
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Optional, Sequence
 
 import torch
@@ -178,6 +182,73 @@ def _run_clip(
     return padder.unpad(disparity).to(left.device), out
 
 
+@dataclass
+class ClipPrediction:
+    """What :func:`predict_clip` returns for one clip of ``t`` frames.
+
+    Attributes:
+        disparity: ``(t, 1, H, W)`` float32, pixels, on the input's device.
+        confidence: ``(t, 1, H, W)`` float32 in (0, 1), the final prediction's confidence when
+            the model's output carries one (``out.confidence``), else None.
+        memory_states: the model's final memory states (one per scale), or None.
+    """
+
+    disparity: Tensor
+    confidence: Optional[Tensor]
+    memory_states: Optional[list[Any]]
+
+
+def _final_confidence(out: Any, padder: InputPadder, device: torch.device) -> Optional[Tensor]:
+    """The final prediction's confidence map of a model output, unpadded, or None.
+
+    Read from ``out.confidence`` ``(1, t, 1, H', W')`` when the model gives it (at eval too),
+    else from the last of the training-mode ``out.confidences``.
+    """
+    conf = getattr(out, "confidence", None)
+    if conf is None:
+        maps = getattr(out, "confidences", None)
+        conf = maps[-1] if maps else None
+    if not isinstance(conf, Tensor):
+        return None
+    conf = conf[0].float()
+    if tuple(conf.shape[-2:]) != padder.padded_shape:
+        return None  # not at full resolution: not a per-pixel map of this clip
+    return padder.unpad(conf).to(device)
+
+
+def predict_clip(
+    model: nn.Module,
+    left: Tensor,
+    right: Tensor,
+    iters: int = 20,
+    amp: str = "none",
+    memory_states: Optional[Sequence[Any]] = None,
+) -> ClipPrediction:
+    """One padded forward pass over a clip, as every window of :func:`windowed_inference` runs.
+
+    Args:
+        model: the stereo-video model (put in eval mode here); its device runs the pass.
+        left, right: ``(t, 3, H, W)`` float in [0, 255], any ``H, W``.
+        iters: refinement iterations N.
+        amp: ``"none"``, ``"bf16"`` or ``"fp16"`` (CUDA only).
+        memory_states: states to continue from (already fitted to this clip, see
+            :func:`carry_memory_states`); None starts a fresh memory.
+
+    Returns:
+        :class:`ClipPrediction` with ``(t, 1, H, W)`` tensors on ``left``'s device.
+    """
+    check_video_pair(left, right)
+    device = _model_device(model, left.device)
+    model.eval()
+    kwargs = {} if memory_states is None else {"memory_states": list(memory_states)}
+    with torch.no_grad():
+        disp, out = _run_clip(model, left, right, iters, amp, device, **kwargs)
+        padder = InputPadder(left.shape, divis_by=32)
+        confidence = _final_confidence(out, padder, left.device)
+    states = getattr(out, "memory_states", None)
+    return ClipPrediction(disp, confidence, list(states) if states else None)
+
+
 def windowed_inference(
     model: nn.Module,
     left: Tensor,
@@ -218,6 +289,110 @@ def windowed_inference(
     return out
 
 
+def streaming_plan(num_frames: int, kernel_size: int = 20, stride: Optional[int] = None) -> list[Window]:
+    """The windows of :func:`streaming_inference`: each keeps only frames not predicted yet.
+
+    With ``k = kernel_size`` and ``s = stride`` (default ``k``: consecutive windows share no
+    frame): the first window is ``[0, k)`` and keeps all of it; window ``j >= 1`` ends at
+    ``e_j = min(k + j s, T)``, starts at ``e_j - k`` and keeps ``[e_{j-1}, e_j)``, its newest
+    frames, each predicted with at least ``k - s`` earlier frames in its window. Every window has
+    ``k`` frames (``T`` if ``T < k``): the last one is ``[T - k, T)``. For ``s = k`` this is
+    ``[0, k), [k, 2k), ...`` with a last window that overlaps its predecessor.
+
+    Returns:
+        Windows in order; their kept ranges tile ``[0, T)`` exactly once.
+    """
+    if num_frames < 1:
+        raise ValueError(f"need at least one frame, got {num_frames}")
+    if kernel_size < 1:
+        raise ValueError(f"kernel_size must be >= 1, got {kernel_size}")
+    s = kernel_size if stride is None else stride
+    if not 1 <= s <= kernel_size:
+        raise ValueError(f"stride must be in [1, kernel_size={kernel_size}], got {s}")
+    if num_frames <= kernel_size:
+        return [Window(0, num_frames, 0, num_frames)]
+    windows = [Window(0, kernel_size, 0, kernel_size)]
+    while windows[-1].end < num_frames:
+        prev_end = windows[-1].end
+        end = min(prev_end + s, num_frames)
+        windows.append(Window(end - kernel_size, end, prev_end, end))
+    return windows
+
+
+def _shift_frames(x: Tensor, dims: int, shift: int, frames: int) -> Tensor:
+    """Re-index the ``dims`` frame axes after the batch axis of ``x`` ``(B, T_old, [T_old,] ...)``.
+
+    Position ``p`` of the new window is the frame at old position ``p + shift``; positions whose
+    frame the old window did not hold get zeros.
+    """
+    old = x.shape[1]
+    out = x.new_zeros(x.shape[0], *([frames] * dims), *x.shape[1 + dims :])
+    n = max(0, min(old - shift, frames))
+    if n > 0:
+        src = (slice(None),) + (slice(shift, shift + n),) * dims
+        dst = (slice(None),) + (slice(0, n),) * dims
+        out[dst] = x[src]
+    return out
+
+
+def carry_memory_states(
+    states: Optional[Sequence[Any]], shift: int, frames: int
+) -> Optional[list[Any]]:
+    """Fit the memory states of one window to the next window of the same video.
+
+    A :class:`~ppmstereo.memory.MemoryState` indexes frames by their position in its window:
+    ``counts[b, t, m]`` is how often frame ``m`` was picked for query frame ``t``, and the
+    bank statistics in ``extra`` are ``(B, T)`` per frame. The next window starts ``shift``
+    frames later, so its position ``p`` holds the old window's frame ``p + shift``. This moves
+    every entry to the position of the frame it came from, drops the entries about frames that
+    left the window, and starts the new frames at zero (as a fresh state would). The read-out
+    counter ``iteration`` is kept; the trace is per window and restarts (empty if it was on).
+
+    Args:
+        states: the previous window's states (one per scale), or None.
+        shift: ``start_new - start_old`` (>= 0).
+        frames: number of frames of the next window.
+
+    Returns:
+        One state per input state with ``counts`` ``(B, frames, frames)`` and per-frame extras
+        ``(B, frames)``; None when ``states`` is None or empty.
+
+    Raises:
+        ValueError: for a negative shift, or an ``extra`` tensor that is not ``(B, T)``,
+            ``(B, T, T)`` or ``(B,)`` (its frame axes would be unknown), naming the key.
+    """
+    if not states:
+        return None
+    if shift < 0 or frames < 1:
+        raise ValueError(f"need shift >= 0 and frames >= 1, got shift={shift}, frames={frames}")
+    carried = []
+    for state in states:
+        counts = state.counts
+        old = counts.shape[1]
+        if counts.dim() != 3 or counts.shape[2] != old:
+            raise ValueError(f"memory state counts must be (B, T, T), got {tuple(counts.shape)}")
+        extra = {}
+        for key, value in state.extra.items():
+            if not isinstance(value, Tensor) or value.dim() == 1:
+                extra[key] = value  # not indexed by frame
+            elif value.dim() == 2 and value.shape[1] == old:
+                extra[key] = _shift_frames(value, 1, shift, frames)
+            elif value.dim() == 3 and value.shape[1:] == (old, old):
+                extra[key] = _shift_frames(value, 2, shift, frames)
+            else:
+                raise ValueError(
+                    f"memory state extra[{key!r}] has shape {tuple(value.shape)}; cannot carry it "
+                    f"to the next window (expected (B, {old}) or (B, {old}, {old}) per frame)"
+                )
+        carried.append(replace(
+            state,
+            counts=_shift_frames(counts, 2, shift, frames),
+            extra=extra,
+            trace=None if state.trace is None else [],
+        ))
+    return carried
+
+
 def streaming_inference(
     model: nn.Module,
     left: Tensor,
@@ -225,34 +400,39 @@ def streaming_inference(
     kernel_size: int = 20,
     iters: int = 20,
     amp: str = "none",
+    stride: Optional[int] = None,
 ) -> Tensor:
-    """Disparity of a video in consecutive, non-overlapping windows that carry the memory.
+    """Disparity of a video in consecutive windows that carry the memory state.
 
-    Window ``i`` covers frames ``[i k, (i + 1) k)`` and is called with ``memory_states=`` the
-    previous window's ``out.memory_states`` (``None`` for the first), so the memory can span the
-    whole video. A memory state fits one clip length, so every window has ``k`` frames: when
-    ``T`` is not a multiple of ``k`` the last window is ``[T - k, T)`` and keeps only its frames
-    not predicted yet (with ``T < k`` there is one window). An option beyond the paper's protocol.
+    The windows are :func:`streaming_plan`'s (default stride ``k``: ``[0, k), [k, 2k), ...``,
+    the last one ``[T - k, T)``). Each window after the first is called with
+    ``memory_states=`` the previous window's final states fitted to it by
+    :func:`carry_memory_states`: selection counts and bank statistics of the frames both windows
+    hold move to those frames' new positions; what refers to frames that left the window is
+    dropped. With ``stride == kernel_size`` consecutive windows share no frame (except the last
+    one), so only the read-out counter carries over; ``stride < kernel_size`` carries the counts
+    of the ``k - s`` shared frames. An option beyond the paper's protocol: no keys or values of
+    past frames survive a window.
 
-    Args, Returns: as :func:`windowed_inference`.
+    Args:
+        kernel_size: window length ``k``; stride: frames between window ends (default ``k``).
+        Others: as :func:`windowed_inference`.
+    Returns:
+        ``(T, 1, H, W)`` float32 on ``left``'s device, one prediction per input frame.
     """
     check_video_pair(left, right)
-    if kernel_size < 1:
-        raise ValueError(f"kernel_size must be >= 1, got {kernel_size}")
     num_frames, _, height, width = left.shape
-    device = _model_device(model, left.device)
-    model.eval()
+    plan = streaming_plan(num_frames, kernel_size, stride)
     out = torch.empty(num_frames, 1, height, width, dtype=torch.float32, device=left.device)
-    state = None
-    with torch.no_grad():
-        for keep_start in range(0, num_frames, kernel_size):
-            end = min(keep_start + kernel_size, num_frames)
-            start = max(0, end - kernel_size)
-            disp, res = _run_clip(
-                model, left[start:end], right[start:end], iters, amp, device, memory_states=state
-            )
-            out[keep_start:end] = disp[keep_start - start :]
-            state = getattr(res, "memory_states", None)
+    states: Optional[list[Any]] = None
+    prev_start = 0
+    for win in plan:
+        carried = carry_memory_states(states, win.start - prev_start, win.end - win.start)
+        pred = predict_clip(
+            model, left[win.start : win.end], right[win.start : win.end], iters, amp, carried
+        )
+        out[win.keep_start : win.keep_end] = pred.disparity[win.keep_start - win.start : win.keep_end - win.start]
+        states, prev_start = pred.memory_states, win.start
     return out
 
 
@@ -260,12 +440,16 @@ Predictor = Callable[[Tensor, Tensor], Tensor]
 
 __all__ = [
     "AMP_MODES",
+    "ClipPrediction",
     "InputPadder",
     "Predictor",
     "Window",
+    "carry_memory_states",
     "check_video_pair",
+    "predict_clip",
     "resolve_stride",
     "streaming_inference",
+    "streaming_plan",
     "window_plan",
     "windowed_inference",
 ]
