@@ -38,12 +38,12 @@ class EncoderConfig:
 
 @dataclass
 class ContextConfig:
-    """Context encoder on the left view: per-scale ``net`` (tanh) and ``inp`` (relu)."""
+    """Context (net, inp) of every scale: the left feature split, averaged with an extra encoder."""
 
-    kind: str = "cnn"  # cnn | convnext_v2_fpn (released code; needs a local weights path)
-    weights: Optional[str] = None  # local ConvNeXt-V2-Tiny state dict for convnext_v2_fpn
-    base_channels: int = 64
-    norm: str = "instance"  # trunk normalisation of the cnn context encoder
+    kind: str = "convnext_v2_fpn"  # split (DynamicStereo) | convnext_v2_fpn (PPMStereo) | cnn (ours)
+    weights: Optional[str] = None  # local ConvNeXt-V2-Tiny state dict to train convnext_v2_fpn
+    base_channels: int = 64  # cnn: stem width
+    norm: str = "instance"  # cnn: trunk normalisation
 
 
 @dataclass
@@ -57,18 +57,24 @@ class CorrConfig:
 
 @dataclass
 class UpdateConfig:
-    """Update block: motion encoder, 3-D separable ConvGRU, heads, convex upsampling (§3.5)."""
+    """Update block of every scale, as released (§3.4). Defaults: PPMStereo; DynamicStereo in its preset."""
 
-    motion_dim: int = 128  # F_cost channels (value dim)
-    corr_hidden: int = 192
-    flow_hidden: int = 64
-    gru_kernel_h: int = 5  # horizontal (1, 1, k) kernel
+    motion_dim: int = 128  # F_cost channels incl. the 2 flow channels (= value dim)
+    corr_dims: List[int] = field(default_factory=lambda: [256, 192])  # correlation layers
+    flow_dims: List[int] = field(default_factory=lambda: [128, 64])  # flow layers
+    corr_mixer: bool = True  # PPMStereo: depthwise/pointwise mixer on the correlation (else 1x1 conv)
+    motion_state_dim: int = 64  # PPMStereo's recurrent motion state (0 = none, DynamicStereo)
+    gru_horizontal: List[int] = field(default_factory=lambda: [15, 5])  # z/r kernels along W ([5] DS)
     gru_kernel_v: int = 5  # vertical (1, k, 1) kernel
-    gru_kernel_t: int = 3  # temporal (k, 1, 1) kernel
-    head_hidden: int = 256
-    conf_hidden: int = 128
+    gru_kernel_t: int = 5  # temporal (k, 1, 1) kernel
+    head_hidden: int = 256  # 3-D flow head width
     mask_hidden: int = 256  # convex-upsampling mask head width
-    upsample: str = "convex2d"  # convex2d | convex3d (released code)
+    upsample: str = "convex3d"  # convex3d (PPMStereo's mask_3d) | convex2d (DynamicStereo)
+    attention_1_16: bool = True  # time + space attention on the 1/16 GRU input
+    attention_heads: int = 8
+    confidence: bool = True  # confidence head u (PPMStereo); DynamicStereo has none
+    conf_hidden: int = 128
+    memory_input: bool = True  # GRU input [inp, F_cost, F_agg] (PPMStereo) or [inp, F_cost] (DS)
 
 
 @dataclass

@@ -1,17 +1,19 @@
-"""PPMStereo: the coarse-to-fine iterative cascade with a Pick-and-Play Memory at each scale.
+"""PPMStereo / DynamicStereo: the coarse-to-fine iterative cascade, as released (paper Fig. 2).
 
-Reads like Fig. 2 of the paper (DESIGN.md §3):
-
-    images -> feature encoder (1/4) -> feature pyramid (SST at 1/16, 1/8, 1/4)
-           -> context encoder (net, inp per scale)
+    images -> feature encoder (1/4) -> pyramid: 1/16 (avg-pool x4 + SST), 1/8, 1/4
+           -> context (net, inp) per scale: the left feature split [averaged with an extra encoder]
     for scale in 1/16 (N/2 iters), 1/8 (N/2), 1/4 (N):
-        correlation pyramid; memory keys from inp
-        each iteration: F_cost = motion(corr(x - d), d); v = to_v(F_cost); u = conf([net, v])
-                        F_agg = PPM(F_cost, v, u); net = GRU(net, [inp, F_cost, F_agg]); d += head(net)
-                        full-resolution prediction by convex x4 (+ bilinear for coarse scales)
-        carry d (x2) and net (averaged with the next scale's context net) up
+        correlation pyramid; memory queries/keys from inp
+        each iteration: F_cost, m = motion(corr(flow), flow, m); v = to_v(F_cost); u = conf([net, v])
+                        F_agg = PPM(F_cost, v, u); net = GRU(net, [inp, F_cost, F_agg])
+                        flow += flow_head(net); full-size prediction by convex x4 (+ bilinear)
+        hand-off: flow = -0.5 * down(convex_x4(flow)), net = (net_ctx + up(net)) / 2, m = up(m)
 
-Disparity is positive (left pixel x matches right pixel x - d) throughout.
+Internally the flow is the release's 2-channel (x, y) flow, and the correlation is looked up at
+x + flow_x, i.e. disparity d = -flow_x. The hand-off's sign flip is the released networks' own
+arithmetic (their weights were trained with it; DynamicStereo and PPMStereo alike), so the 1/8
+stage works in the opposite sign: it is kept in every preset. Every prediction is returned in the
+positive convention, ``d = -flow_x`` of the upsampled flow.
 """
 
 from __future__ import annotations
@@ -20,25 +22,37 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Optional
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ppmstereo.correlation import Correlation1D
-from ppmstereo.encoder import ContextCNN, FeatureEncoder, FeaturePyramid, SSTBlock, encode_pair
+from ppmstereo.encoder import (
+    CONTEXT_KINDS,
+    ContextCNN,
+    FeatureEncoder,
+    FeaturePyramid,
+    SSTBlock,
+    encode_pair,
+    split_context,
+)
 from ppmstereo.memory import MemoryReadout, MemoryState, build_memory
 from ppmstereo.update import (
     ConfidenceHead,
-    ConvexUpsampler,
-    DisparityHead,
+    ConvexMask,
+    FlowHead3D,
     MotionEncoder,
     SeparableConvGRU3D,
+    UpdateAttention,
     UpdateBlock,
-    resize_to,
+    convex_upsample_2d,
+    convex_upsample_3d,
+    resize_flow,
+    to_video,
 )
-from ppmstereo.update.pointwise import to_channels_last
 
 SCALES = (16, 8, 4)  # working strides of the cascade, coarse to fine
 SCALE_NAMES = ("1/16", "1/8", "1/4")
-DIVISOR = 32  # H and W must be multiples of this (1/16 features, then pooled)
+DIVISOR = 32  # H and W must be multiples of this (ConvNeXt's 1/32 level; 1/16 features pooled)
 
 
 @dataclass
@@ -47,29 +61,51 @@ class PPMStereoOutput:
 
     Attributes:
         disparity: (B, T, 1, H, W) final prediction, pixels, positive convention.
+        confidence: (B, T, 1, H, W) the confidence map u of the final prediction, or None
+            (a network without a confidence head).
         predictions: training mode: one (B, T, 1, H, W) per iteration of every scale, in order.
         confidences: training mode: the matching (B, T, 1, H, W) confidence maps u in (0, 1).
+        stages: with ``return_stages``: scale name -> the last full-size prediction of that stage.
         trace: scale name -> list of (B, T, K) picked frame indices per iteration (when tracing).
         memory_states: the final :class:`MemoryState` of each scale (1/16, 1/8, 1/4).
     """
 
     disparity: Tensor
+    confidence: Optional[Tensor] = None
     predictions: list[Tensor] = field(default_factory=list)
     confidences: list[Tensor] = field(default_factory=list)
+    stages: dict[str, Tensor] = field(default_factory=dict)
     trace: Optional[dict[str, list[Tensor]]] = None
     memory_states: list[MemoryState] = field(default_factory=list)
+
+
+@dataclass
+class _ScaleCarry:
+    """What one scale hands to the next: the x4-upsampled flow of its last iteration (N, 2, 4h, 4w)
+    (the release's ``flow_out``), the hidden net (N, C, h, w) and the motion state."""
+
+    flow: Tensor
+    net: Tensor
+    motion_state: Optional[Tensor]
+
+
+def _upsample_like(x: Tensor, size: tuple[int, int]) -> Tensor:
+    """Bilinear resize with aligned corners (the release's ``interp``), values unchanged."""
+    return F.interpolate(x, size=size, mode="bilinear", align_corners=True)
 
 
 class PPMStereo(nn.Module):
     """The full network; all parts are injected (build them with :func:`build_model`).
 
     Args:
-        feature_encoder: shared left/right encoder at 1/4.
+        feature_encoder: shared left/right encoder at 1/4 (hidden + context channels).
         feature_pyramid: SST at 1/16 and the 1/8 fusion.
-        context_encoder: left view -> [(net, inp)] at 1/16, 1/8, 1/4.
+        context_encoder: extra context encoder on the left view (raw maps [1/16, 1/8, 1/4]) averaged
+            with the feature split, or None (DynamicStereo's plain split).
         correlation: 1-D correlation pyramid builder.
         update_blocks: one :class:`UpdateBlock` per scale (1/16, 1/8, 1/4).
         memories: one :class:`MemoryReadout` per scale.
+        hidden_dim: channels of ``net`` (the rest of the split is ``inp``).
         train_iters, test_iters: default N in training / eval mode.
         trace_memory: record picked frames by default.
     """
@@ -79,10 +115,11 @@ class PPMStereo(nn.Module):
         *,
         feature_encoder: FeatureEncoder,
         feature_pyramid: FeaturePyramid,
-        context_encoder: nn.Module,
+        context_encoder: Optional[nn.Module],
         correlation: Correlation1D,
         update_blocks: list[UpdateBlock],
         memories: list[MemoryReadout],
+        hidden_dim: int,
         train_iters: int = 10,
         test_iters: int = 20,
         trace_memory: bool = False,
@@ -96,6 +133,7 @@ class PPMStereo(nn.Module):
         self.correlation = correlation
         self.update_blocks = nn.ModuleList(update_blocks)
         self.memories = nn.ModuleList(memories)
+        self.hidden_dim = hidden_dim
         self.train_iters, self.test_iters = train_iters, test_iters
         self.trace_memory = trace_memory
 
@@ -122,10 +160,12 @@ class PPMStereo(nn.Module):
         iters: Optional[int] = None,
         memory_states: Optional[list[MemoryState]] = None,
         return_trace: bool = False,
+        return_stages: bool = False,
     ) -> PPMStereoOutput:
         """left, right: (B, T, 3, H, W) in [0, 255]. ``iters`` = N (default by mode).
 
         ``memory_states``: per-scale states to continue from (e.g. the previous window's).
+        ``return_stages``: also upsample the last iteration of the 1/16 and 1/8 stages.
         """
         self._check_inputs(left, right)
         n_iters = iters if iters is not None else (self.train_iters if self.training else self.test_iters)
@@ -135,127 +175,159 @@ class PPMStereo(nn.Module):
             raise ValueError(f"memory_states needs one state per scale ({len(SCALES)}), got {len(memory_states)}")
         b, t, _, height, width = left.shape
         trace = return_trace or self.trace_memory
-        l_img = (left.flatten(0, 1) / 255.0) * 2.0 - 1.0  # (B*T, 3, H, W) in [-1, 1]
+        l_img = (left.flatten(0, 1) / 255.0) * 2.0 - 1.0  # (B*T, 3, H, W) in [-1, 1], as released
         r_img = (right.flatten(0, 1) / 255.0) * 2.0 - 1.0
 
-        features = self.feature_pyramid(*encode_pair(self.feature_encoder, l_img, r_img), t)
-        contexts = self.context_encoder(l_img)
-        steps = (n_iters // 2, n_iters // 2, n_iters)  # §3.4: N/2 at 1/16, N/2 at 1/8, N at 1/4
+        pyramid = self.feature_pyramid(*encode_pair(self.feature_encoder, l_img, r_img), t)
+        extra = self.context_encoder(l_img) if self.context_encoder is not None else [None] * len(SCALES)
+        steps = (n_iters // 2, n_iters // 2, n_iters)  # N/2 at 1/16, N/2 at 1/8, N at 1/4
         out = PPMStereoOutput(disparity=left.new_zeros(0), trace={} if trace else None)
-        disp: Optional[Tensor] = None
-        net_prev: Optional[Tensor] = None
-        for i, (stride, name) in enumerate(zip(SCALES, SCALE_NAMES)):
-            (f_left, f_right), (net, inp) = features[i], contexts[i]
-            # The update runs channels-last: oneDNN's fast path on CPU, and fine on GPU.
-            net, inp = to_channels_last(net), to_channels_last(inp)
-            if disp is None:
-                disp = net.new_zeros(net.shape[0], 1, *net.shape[2:])
-            else:  # carry disparity (x2 in value) and the GRU state to the finer scale
-                disp = resize_to(disp, tuple(net.shape[2:]), scale_values=True)
-                net = 0.5 * (net + nn.functional.interpolate(net_prev, size=net.shape[2:], mode="bilinear", align_corners=False))
-            memory, block = self.memories[i], self.update_blocks[i]
-            if memory_states is not None:
-                state = memory_states[i]
-                if trace and state.trace is None:
-                    state = replace(state, trace=[])
-            else:
-                state = memory.init_state(b, t, left.device, trace=trace)
+        carry: Optional[_ScaleCarry] = None
+        for i, name in enumerate(SCALE_NAMES):
+            f_left, f_right = pyramid[i]
+            net, inp = split_context(f_left, extra[i], self.hidden_dim)
+            size = tuple(net.shape[2:])
+            if carry is None:
+                flow, motion_state = net.new_zeros(net.shape[0], 2, *size), None
+            else:  # the release's hand-off: flow = -scale * up(flow), net averaged, state upsampled
+                flow = -resize_flow(carry.flow, size)
+                net = (net + _upsample_like(carry.net, size)) / 2.0
+                motion_state = None if carry.motion_state is None else _upsample_like(carry.motion_state, size)
+            memory = self.memories[i]
+            state = memory_states[i] if memory_states is not None else memory.init_state(b, t, left.device, trace=trace)
+            if trace and state.trace is None:
+                state = replace(state, trace=[])
             seen = len(state.trace) if state.trace is not None else 0
-            is_last_scale = i == len(SCALES) - 1
-            disp, net, state = self._run_scale(
-                block, memory, self.correlation.build(f_left, f_right), net, inp, disp, state,
-                steps[i], b, t, (height, width), out, emits_output=is_last_scale,
+            emits = i == len(SCALES) - 1 or return_stages
+            carry, state = self._run_scale(
+                i, self.correlation.build(f_left, f_right), _ScaleCarry(flow, net, motion_state), inp, state,
+                steps[i], (b, t), (height, width), out, emits,
             )
-            net_prev = net
             out.memory_states.append(state)
             if out.trace is not None and state.trace is not None:
                 out.trace[name] = state.trace[seen:]
         return out
 
+    def _convex_up(self, block: UpdateBlock, flow: Tensor, mask: Tensor, t: int) -> Tensor:
+        """Convex x4 of the 2-channel flow: (B*T, 2, h, w) -> (B*T, 2, 4h, 4w), values x4."""
+        up = convex_upsample_3d if block.mask.kind == "convex3d" else convex_upsample_2d
+        return up(to_video(flow, t), mask, block.mask.factor).transpose(1, 2).flatten(0, 1)
+
     def _run_scale(
-        self, block: UpdateBlock, memory: MemoryReadout, corr_volume: Any, net: Tensor, inp: Tensor,
-        disp: Tensor, state: MemoryState, steps: int, b: int, t: int,
-        full_size: tuple[int, int], out: PPMStereoOutput, emits_output: bool,
-    ) -> tuple[Tensor, Tensor, MemoryState]:
+        self, i: int, corr_volume: Any, carry: _ScaleCarry, inp: Tensor, state: MemoryState, steps: int,
+        bt: tuple[int, int], full_size: tuple[int, int], out: PPMStereoOutput, emits: bool,
+    ) -> tuple[_ScaleCarry, MemoryState]:
         """The refinement iterations of one scale (Algorithm 1); appends predictions to ``out``.
 
         Training mode upsamples every iteration (each is supervised); eval mode only the last
-        iteration of the finest scale, which is the output (saves the mask head elsewhere).
+        iteration of each scale (the hand-off reads it; the convex step of the others is skipped).
         """
+        block, memory = self.update_blocks[i], self.memories[i]
+        b, t = bt
+        flow, net, motion_state = carry.flow, carry.net, carry.motion_state
 
         def as_video(x: Tensor) -> Tensor:  # (B*T, C, h, w) -> (B, T, C, h, w), a view
             return x.unflatten(0, (b, t))
 
-        keys = memory.prepare(as_video(inp))
-        ctx = block.gru.context_bias(inp, t)  # the static context's share of every GRU gate
+        keys = memory.prepare(as_video(inp)) if block.memory_input else None
+        h, w = flow.shape[-2:]
+        fine = resize_flow(flow, (4 * h, 4 * w))  # what a scale with no iterations (N = 1) hands on
+        if motion_state is None and block.motion.state_init is not None:  # first scale: m from inp
+            motion_state = block.motion.state_init(inp)
         for n in range(steps):
-            disp = disp.detach()  # RAFT: no gradient through the lookup position
-            f_cost = block.motion(corr_volume.lookup(disp), disp)
-            v = memory.values(as_video(f_cost))
-            u = block.conf_head(net, v.flatten(0, 1))  # confidence from the state before this update
-            f_agg, state = memory(as_video(f_cost), v, as_video(u), keys, state)
-            net = block.gru(net, torch.cat([f_cost, f_agg.flatten(0, 1)], dim=1), ctx, t)
-            disp = disp + block.disp_head(net)
-            if self.training or (emits_output and n == steps - 1):
-                up = resize_to(block.upsampler(net, disp, t), full_size, scale_values=True)
-                if self.training:
-                    out.predictions.append(as_video(up))
-                    out.confidences.append(as_video(resize_to(u, full_size, scale_values=False)))
-                out.disparity = as_video(up)
-        return disp, net, state
+            flow = flow.detach()  # RAFT: no gradient through the lookup position
+            corr = corr_volume.lookup(-flow[:, :1])  # disparity = -flow_x
+            f_cost, motion_state = block.motion(corr, flow, motion_state, inp)
+            u = f_agg = None
+            if block.conf_head is not None or block.memory_input:
+                v = memory.values(as_video(f_cost))
+                if block.conf_head is not None:  # from the hidden state before this update
+                    u = block.conf_head(net, v.flatten(0, 1))
+                if block.memory_input:
+                    agg, state = memory(as_video(f_cost), v, None if u is None else as_video(u), keys, state)
+                    f_agg = agg.flatten(0, 1)
+            net, mask, delta = block(net, inp, f_cost, f_agg, t)
+            flow = flow + delta
+            last = n == steps - 1
+            if not (self.training or last):
+                continue
+            # The last iteration's x4 flow is also what the release hands to the next scale.
+            fine = self._convex_up(block, flow, mask, t)
+            if not (self.training or emits):
+                continue
+            disp = -resize_flow(fine, full_size)[:, :1]
+            conf = None if u is None else F.interpolate(u, size=full_size, mode="bilinear", align_corners=False)
+            if self.training:
+                out.predictions.append(as_video(disp))
+                if conf is not None:
+                    out.confidences.append(as_video(conf))
+            if last:
+                out.stages[SCALE_NAMES[i]] = as_video(disp)
+                out.disparity = as_video(disp)
+                out.confidence = None if conf is None else as_video(conf)
+        return _ScaleCarry(fine, net, motion_state), state
 
 
-def _build_context(cfg: Any, hidden_dim: int, context_dim: int) -> nn.Module:
+def _build_context(cfg: Any, channels: int) -> Optional[nn.Module]:
+    if cfg.kind not in CONTEXT_KINDS:
+        raise ValueError(f"model.context.kind must be one of {CONTEXT_KINDS}, got {cfg.kind!r}")
     if cfg.kind == "cnn":
-        return ContextCNN(hidden_dim, context_dim, cfg.base_channels, cfg.norm)
+        return ContextCNN(channels, cfg.base_channels, cfg.norm)
     if cfg.kind == "convnext_v2_fpn":
         from ppmstereo.encoder.convnext import build_convnext_context
 
-        return build_convnext_context(cfg.weights, hidden_dim, context_dim)
-    raise ValueError(f"model.context.kind must be 'cnn' or 'convnext_v2_fpn', got {cfg.kind!r}")
+        return build_convnext_context(cfg.weights, channels)
+    return None
 
 
-def _build_update_block(cfg: Any, *, corr_channels: int, hidden_dim: int, context_dim: int,
-                        memory: MemoryReadout) -> UpdateBlock:
-    motion = MotionEncoder(corr_channels, cfg.corr_hidden, cfg.flow_hidden, cfg.motion_dim)
-    gru = SeparableConvGRU3D(
-        hidden_dim,
-        input_dim=motion.out_channels + memory.out_channels,  # [F_cost, F_agg]; inp via context_bias
-        context_dim=context_dim,
-        kernels=(cfg.gru_kernel_h, cfg.gru_kernel_v, cfg.gru_kernel_t),
+def _build_update_block(upd: Any, *, corr_channels: int, hidden_dim: int, context_dim: int,
+                        coarsest: bool) -> UpdateBlock:
+    motion = MotionEncoder(
+        corr_channels, corr_dims=list(upd.corr_dims), flow_dims=list(upd.flow_dims), out_channels=upd.motion_dim,
+        state_dim=upd.motion_state_dim, context_dim=context_dim, corr_mixer=upd.corr_mixer,
+        initialises_state=coarsest,
     )
+    gru_input = context_dim + motion.out_channels * (2 if upd.memory_input else 1)  # [inp, F_cost(, F_agg)]
     return UpdateBlock(
         motion=motion,
-        gru=gru,
-        disp_head=DisparityHead(hidden_dim, cfg.head_hidden),
-        conf_head=ConfidenceHead(hidden_dim, memory.value_dim, cfg.conf_hidden),
-        upsampler=ConvexUpsampler(hidden_dim, cfg.mask_hidden, factor=4, mode=cfg.upsample),
+        gru=SeparableConvGRU3D(hidden_dim, gru_input, list(upd.gru_horizontal), upd.gru_kernel_v, upd.gru_kernel_t),
+        flow_head=FlowHead3D(hidden_dim, upd.head_hidden),
+        mask=ConvexMask(hidden_dim, upd.mask_hidden, factor=4, kind=upd.upsample),
+        conf_head=ConfidenceHead(hidden_dim, motion.out_channels, upd.conf_hidden) if upd.confidence else None,
+        attention=UpdateAttention(gru_input, upd.attention_heads) if upd.attention_1_16 and coarsest else None,
+        memory_input=upd.memory_input,
     )
 
 
 def build_model(cfg: Any) -> PPMStereo:
     """Build :class:`PPMStereo` from the ``model`` section of a config (``load_config(...).model``)."""
-    enc = cfg.encoder
-    upd = cfg["update"]  # attribute access would hit DictConfig.update (the dict method)
+    enc, upd = cfg.encoder, cfg["update"]  # attribute access would hit DictConfig.update
+    if enc.feature_dim != cfg.hidden_dim + cfg.context_dim:
+        raise ValueError(
+            f"model.encoder.feature_dim ({enc.feature_dim}) must equal hidden_dim + context_dim "
+            f"({cfg.hidden_dim} + {cfg.context_dim}): the features are split into net and inp"
+        )
+    if cfg.memory.policy != "none" and not upd.memory_input:
+        raise ValueError(f"model.memory.policy={cfg.memory.policy!r} needs model.update.memory_input=true")
     fnet = FeatureEncoder(enc.feature_dim, enc.stem_channels, list(enc.stage_channels), enc.norm)
     sst = SSTBlock(fnet.out_channels, enc.sst_depth, enc.sst_heads, enc.time_embed_frames)
-    context = _build_context(cfg.context, cfg.hidden_dim, cfg.context_dim)
     corr = Correlation1D(cfg.corr.levels, cfg.corr.radius, cfg.corr.impl)
     memories, blocks = [], []
-    for _ in SCALES:  # separate weights per scale, as the release (different_update_blocks=True)
-        memory = build_memory(cfg.memory, context_dim=context.context_dim, value_dim=upd.motion_dim)
-        memories.append(memory)
+    for i in range(len(SCALES)):  # separate weights per scale (the release's different_update_blocks)
+        memories.append(build_memory(cfg.memory, context_dim=cfg.context_dim, value_dim=upd.motion_dim,
+                                     with_values=upd.confidence))
         blocks.append(_build_update_block(
-            upd, corr_channels=corr.out_channels, hidden_dim=context.hidden_dim,
-            context_dim=context.context_dim, memory=memory,
+            upd, corr_channels=corr.out_channels, hidden_dim=cfg.hidden_dim, context_dim=cfg.context_dim,
+            coarsest=i == 0,
         ))
     return PPMStereo(
         feature_encoder=fnet,
         feature_pyramid=FeaturePyramid(sst),
-        context_encoder=context,
+        context_encoder=_build_context(cfg.context, enc.feature_dim),
         correlation=corr,
         update_blocks=blocks,
         memories=memories,
+        hidden_dim=cfg.hidden_dim,
         train_iters=cfg.train_iters,
         test_iters=cfg.test_iters,
         trace_memory=cfg.memory.return_trace,

@@ -7,6 +7,7 @@ import torch
 
 from ppmstereo.encoder import (
     ContextCNN,
+    split_context,
     FeatureEncoder,
     FeaturePyramid,
     SSTBlock,
@@ -44,9 +45,9 @@ def test_sine_position_encoding_values():
 def test_interpolate_time():
     emb = torch.arange(5.0).view(1, 5, 1).expand(1, 5, 2)
     assert interpolate_time(emb, 5) is emb
-    out = interpolate_time(emb, 9)
-    torch.testing.assert_close(out[0, :, 0], torch.arange(9.0) / 2)  # linear, corners aligned
-    assert interpolate_time(emb, 1).shape == (1, 1, 2)
+    out = interpolate_time(emb, 6)  # nearest, as released: source index floor(i * 5 / 6)
+    torch.testing.assert_close(out[0, :, 0], torch.tensor([0.0, 0.0, 1.0, 2.0, 3.0, 4.0]))
+    assert interpolate_time(emb, 1)[0, 0, 0] == 0
 
 
 def test_linear_attention_matches_naive():
@@ -98,43 +99,47 @@ def test_feature_pyramid_scales():
     (l16, r16), (l8, r8), (l4, r4) = pyr(left, right, frames=3)
     assert l16.shape == (6, 16, 4, 6) and l8.shape == (6, 16, 8, 12) and l4 is left
     # 1/8 = mean of avg-pool x2 and the upsampled 1/16 output.
-    up = torch.nn.functional.interpolate(l16, size=(8, 12), mode="bilinear", align_corners=False)
+    up = torch.nn.functional.interpolate(l16, size=(8, 12), mode="bilinear", align_corners=True)
     torch.testing.assert_close(l8, 0.5 * (torch.nn.functional.avg_pool2d(left, 2) + up))
     with pytest.raises(ValueError, match="multiple"):
         pyr(left, right, frames=4)
 
 
-def test_context_encoder_ranges_and_scales():
+def test_context_cnn_scales_and_split():
     torch.manual_seed(0)
-    ctx = ContextCNN(hidden_dim=8, context_dim=6, base_channels=8)
+    ctx = ContextCNN(out_channels=14, base_channels=8)
     out = ctx(torch.randn(2, 3, 64, 96))
-    assert [tuple(n.shape) for n, _ in out] == [(2, 8, 4, 6), (2, 8, 8, 12), (2, 8, 16, 24)]
-    assert [tuple(i.shape[1:2]) for _, i in out] == [(6,)] * 3
-    for net, inp in out:
-        assert net.abs().max() <= 1 and inp.min() >= 0  # tanh / relu
-    assert ctx.hidden_dim == 8 and ctx.context_dim == 6
+    assert [tuple(x.shape) for x in out] == [(2, 14, 4, 6), (2, 14, 8, 12), (2, 14, 16, 24)]
+    feat = torch.randn(2, 14, 4, 6)
+    net, inp = split_context(feat, out[0], hidden_dim=8)
+    torch.testing.assert_close(net, torch.tanh((feat[:, :8] + out[0][:, :8]) / 2))  # averaged, then tanh
+    torch.testing.assert_close(inp, torch.relu((feat[:, 8:] + out[0][:, 8:]) / 2))
+    net, inp = split_context(feat, None, hidden_dim=8)  # DynamicStereo: the split alone
+    torch.testing.assert_close(net, feat[:, :8].tanh())
+    with pytest.raises(ValueError, match="extra context"):
+        split_context(feat, out[1], hidden_dim=8)
 
 
-def test_convnext_context_needs_local_weights(tmp_path):
+def test_convnext_context_local_weights(tmp_path):
     from ppmstereo.encoder.convnext import ConvNeXtV2, build_convnext_context
 
-    with pytest.raises(FileNotFoundError, match="model.context.weights"):
-        build_convnext_context(None, 8, 8)
+    assert build_convnext_context(None, 8) is not None  # weights to come from a checkpoint
     with pytest.raises(FileNotFoundError, match="not found"):
-        build_convnext_context(str(tmp_path / "missing.pt"), 8, 8)
+        build_convnext_context(str(tmp_path / "missing.pt"), 8)
     bad = tmp_path / "bad.pt"
     torch.save({"model": {"stages.0.0.dwconv.weight": torch.zeros(96, 1, 7, 7)}}, bad)
     with pytest.raises(ValueError, match="missing"):
-        build_convnext_context(str(bad), 8, 8)
+        build_convnext_context(str(bad), 8)
     torch.save({"stages.0.0.dwconv.weight": torch.zeros(1)}, bad)
     with pytest.raises(ValueError, match="do not match"):
-        build_convnext_context(str(bad), 8, 8)
+        build_convnext_context(str(bad), 8)
     good = tmp_path / "convnextv2_tiny.pt"
     sd = {f"cnet.convnext.{k}": v for k, v in ConvNeXtV2().state_dict().items()}
     sd["cnet.convnext.head.weight"] = torch.zeros(1000, 768)  # the classifier is ignored
     torch.save(sd, good)
-    ctx = build_convnext_context(str(good), 8, 6)
+    ctx = build_convnext_context(str(good), 14)
     out = ctx(torch.randn(1, 3, 64, 64))
-    assert [tuple(n.shape) for n, _ in out] == [(1, 8, 4, 4), (1, 8, 8, 8), (1, 8, 16, 16)]
-    assert out[2][1].shape == (1, 6, 16, 16) and out[2][1].min() >= 0
+    assert [tuple(x.shape) for x in out] == [(1, 14, 4, 4), (1, 14, 8, 8), (1, 14, 16, 16)]
     assert not any(p.requires_grad for p in ctx.convnext.parameters())  # frozen backbone
+    ctx.train()
+    assert not ctx.convnext.training  # frozen backbone stays in eval mode

@@ -99,37 +99,52 @@ def test_tiny_width_runs():
 def test_every_model_config_builds_and_runs(path):
     torch.manual_seed(0)
     model = build_model(load_config(str(path)).model).train()
+    if model.num_parameters() > 5e6:
+        return  # the released sizes run in the equivalence tests (eval mode)
     left, right = _clip(2, h=64, w=64)
     out = model(left, right, iters=1)
     assert len(out.predictions) == 1 and out.disparity.shape == (1, 2, 1, 64, 64)
     assert torch.isfinite(out.disparity).all()
 
 
-def test_paper_preset_size():
-    model = build_model(load_config(str(CONFIGS / "ppmstereo.yaml")).model)
-    n = model.num_parameters()
-    assert 15e6 < n < 40e6, n  # DynamicStereo, which the paper extends: about 21.5 M
+def test_paper_and_official_presets_are_the_same_network():
+    paper = build_model(load_config(str(CONFIGS / "ppmstereo.yaml")).model).state_dict()
+    official = build_model(load_config(str(CONFIGS / "ppmstereo_official.yaml")).model).state_dict()
+    # The paper's temporal PE is learned (a table per scale), the release's a fixed sinusoid.
+    assert sorted(set(paper) - set(official)) == [f"memories.{i}.pe.table" for i in range(3)]
+    assert {k: official[k].shape for k in official} == {k: paper[k].shape for k in official}
 
 
-def _init_by_name(model: torch.nn.Module) -> None:
-    """Deterministic weights seeded by each parameter's name, independent of creation order."""
-    for name, p in model.named_parameters():
-        g = torch.Generator().manual_seed(zlib.crc32(name.encode()))
-        fan_in = p[0].numel() if p.dim() > 1 else 1
-        with torch.no_grad():
-            p.copy_((torch.rand(p.shape, generator=g) * 2 - 1) / fan_in**0.5)
+DS_TINY = [  # the DynamicStereo network at the tiny preset's sizes
+    "model.context.kind=split", "model.update.corr_mixer=false", "model.update.motion_state_dim=0",
+    "model.update.gru_horizontal=[3]", "model.update.upsample=convex2d", "model.update.confidence=false",
+    "model.update.memory_input=false", "model.memory.policy=none",
+]
 
 
-def test_golden_value():
-    """Seeded tiny model (no memory read-out, so only this package's modules matter)."""
-    model = _model("model.memory.policy=none").eval()
-    _init_by_name(model)
-    left, right = _clip(2, seed=3)
+def test_dynamicstereo_variant_has_no_memory_or_confidence():
+    model = _model(*DS_TINY).train()
+    assert all(b.conf_head is None and not b.memory_input for b in model.update_blocks)
+    assert not any("to_v" in n or "alpha" in n or "state_init" in n for n, _ in model.named_parameters())
+    left, right = _clip(3)
+    out = model(left, right, iters=2)
+    assert len(out.predictions) == 4 and out.confidences == [] and out.confidence is None
+    gt = torch.full((1, 3, 1, 64, 96), 3.0)
+    loss, _ = build_loss(load_config(TINY).loss)(out.predictions, out.confidences, gt, gt > 0)
+    loss.backward()
     with torch.no_grad():
-        disp = model(left, right, iters=2).disparity
-    got = torch.stack([disp.mean(), disp.std(), disp[0, 1, 0, 30, 40]])
-    expected = torch.tensor(GOLDEN)
-    torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-4)
+        missing = [n for n, p in model.named_parameters() if p.grad is None]
+    assert [n for n in missing if "time_attn" not in n and "fc" not in n] == []
 
 
-GOLDEN = [-22.357721, 4.152639, -25.704762]  # update only for an intended numerical change
+def test_eval_skips_nothing_the_output_needs():
+    """Eval mode upsamples only the last iteration of each scale; the result equals train mode's."""
+    model = _model()
+    left, right = _clip(3)
+    with torch.no_grad():
+        full = model.train()(left, right, iters=2)
+        fast = model.eval()(left, right, iters=2, return_stages=True)
+    torch.testing.assert_close(fast.disparity, full.predictions[-1])
+    torch.testing.assert_close(fast.stages["1/16"], full.predictions[0])
+    torch.testing.assert_close(fast.stages["1/8"], full.predictions[1])
+    torch.testing.assert_close(fast.confidence, full.confidences[-1])

@@ -1,113 +1,135 @@
-"""Update block parts: motion encoder, temporal conv, separable 3-D GRU, heads, upsampling."""
+"""Update block parts: motion encoder, 3-D separable GRU, heads, convex upsampling, attention."""
 
 import pytest
 import torch
 import torch.nn.functional as F
 
 from ppmstereo.update import (
+    AxisGRU,
     ConfidenceHead,
-    ConvexUpsampler,
-    DisparityHead,
+    ConvexMask,
+    CorrMixer,
+    FlowHead3D,
     MotionEncoder,
     SeparableConvGRU3D,
-    TemporalConv,
-    resize_to,
+    UpdateAttention,
+    convex_upsample_2d,
+    convex_upsample_3d,
+    from_video,
+    resize_flow,
+    to_video,
 )
 
 
-def test_motion_encoder_appends_disparity():
-    enc = MotionEncoder(corr_channels=36, corr_hidden=16, disp_hidden=8, out_channels=12)
-    disp = torch.rand(4, 1, 5, 7) * 10
-    out = enc(torch.randn(4, 36, 5, 7), disp)
-    assert out.shape == (4, 12, 5, 7) and enc.out_channels == 12
-    torch.testing.assert_close(out[:, -1:], disp)
-    with pytest.raises(ValueError, match="MotionEncoder"):
-        enc(torch.randn(4, 35, 5, 7), disp)
-
-
-def test_temporal_conv_equals_conv3d():
+def test_motion_encoder_appends_flow_and_carries_state():
     torch.manual_seed(0)
-    conv = TemporalConv(4, 3, kernel=3)
-    with torch.no_grad():
-        conv.bias.normal_()
-    b, t = 2, 5
-    x = torch.randn(b * t, 4, 2, 3)
-    # taps weight (k*out, in, 1, 1) with tap-major output -> Conv3d weight (out, in, k, 1, 1).
-    w3 = conv.taps.weight.view(3, 3, 4).permute(1, 2, 0)[..., None, None]
-    ref = F.conv3d(x.view(b, t, 4, 2, 3).transpose(1, 2), w3, conv.bias, padding=(1, 0, 0))
-    torch.testing.assert_close(conv(x, t), ref.transpose(1, 2).reshape(b * t, 3, 2, 3), rtol=1e-5, atol=1e-5)
+    enc = MotionEncoder(36, corr_dims=(16, 12), flow_dims=(8, 6), out_channels=12, state_dim=4,
+                        context_dim=5, corr_mixer=True)
+    flow, corr, inp = torch.randn(4, 2, 5, 7), torch.randn(4, 36, 5, 7), torch.randn(4, 5, 5, 7)
+    out, state = enc(corr, flow, None, inp)
+    assert out.shape == (4, 12, 5, 7) and state.shape == (4, 4, 5, 7)
+    torch.testing.assert_close(out[:, -2:], flow)  # the 2-channel flow is appended, y included
+    out2, state2 = enc(corr, flow, state, inp)
+    assert not torch.equal(state2, state)  # the state is recurrent, not re-initialised
+    plain = MotionEncoder(36, corr_dims=(16, 12), flow_dims=(8, 6), out_channels=12)
+    out3, none = plain(corr, flow, None, inp)
+    assert none is None and out3.shape == (4, 12, 5, 7) and plain.state_init is None
+    finer = MotionEncoder(36, corr_dims=(16, 12), flow_dims=(8, 6), out_channels=12, state_dim=4,
+                          context_dim=5, initialises_state=False)
+    assert finer.state_init is None and finer(corr, flow, state, inp)[1].shape == state.shape
+    with pytest.raises(ValueError, match="carried state"):
+        finer(corr, flow, None, inp)
+    with pytest.raises(ValueError, match="motion encoder"):
+        plain(corr[:, :35], flow, None, inp)
 
 
-def test_gru_temporal_receptive_field():
+def test_corr_mixer_is_the_documented_residual_chain():
     torch.manual_seed(0)
-    b, t, hid, inp_dim, ctx_dim = 1, 5, 6, 4, 3
-    h = torch.randn(b * t, hid, 3, 4)
-    x = torch.randn(b * t, inp_dim, 3, 4)
-    inp = torch.randn(b * t, ctx_dim, 3, 4)
+    mix = CorrMixer(6, 10, kernels=(1, 3))
+    x = torch.randn(2, 6, 4, 5)
+    y = F.gelu(x + mix.ffn_in(x))
+    for conv in mix.depthwise:
+        y = F.gelu(y + conv(y))
+    y = mix.ffn_out(F.gelu(y + mix.pointwise(y)))
+    torch.testing.assert_close(mix(x), y)
+    assert mix.ffn_in[0].out_channels == 9  # expansion 1.5
+
+
+def test_axis_gru_is_the_textbook_gru_for_1x1_kernels():
+    torch.manual_seed(0)
+    gru = AxisGRU("horizontal", 4, 3, (1,))
+    h, x = torch.randn(2, 4, 3, 2, 2), torch.randn(2, 3, 3, 2, 2)
+    hx = torch.cat([h, x], 1)
+    z, r = torch.sigmoid(gru.z(hx)), torch.sigmoid(gru.r(hx))
+    q = torch.tanh(gru.q(torch.cat([r * h, x], 1)))
+    torch.testing.assert_close(gru(h, x), (1 - z) * h + z * q)
+    two = AxisGRU("horizontal", 4, 3, (5, 3))
+    assert isinstance(two.z, torch.nn.Sequential) and two.q.kernel_size == (1, 1, 3)
+
+
+def test_gru_receptive_field_per_axis():
+    torch.manual_seed(0)
+    gru = SeparableConvGRU3D(4, 3, horizontal=(3,), vertical=3, temporal=3)
+    h, x = torch.randn(1, 4, 5, 6, 6), torch.randn(1, 3, 5, 6, 6)
     x2 = x.clone()
-    x2[0] += 1.0  # perturb frame 0
-    spatial = SeparableConvGRU3D(hid, inp_dim, ctx_dim, kernels=(3, 3, 0))
-    ctx = spatial.context_bias(inp, t)
-    d = (spatial(h, x2, ctx, t) - spatial(h, x, ctx, t)).abs().amax(dim=(1, 2, 3))
-    assert d[0] > 0 and (d[1:] == 0).all()  # spatial passes never mix frames
-    full = SeparableConvGRU3D(hid, inp_dim, ctx_dim, kernels=(3, 3, 3))
-    ctx = full.context_bias(inp, t)
-    d = (full(h, x2, ctx, t) - full(h, x, ctx, t)).abs().amax(dim=(1, 2, 3))
-    # One temporal pass of kernel 3: z, r reach t +- 1, and q (a conv of r * h) t +- 2.
+    x2[:, :, 0] += 1.0  # perturb frame 0
+    d = (gru(h, x2) - gru(h, x)).abs().amax(dim=(0, 1, 3, 4))
+    # One temporal pass of kernel 3: z, r reach t +- 1, q (a conv of r * h) t +- 2.
     assert d[1] > 0 and d[2] > 0 and (d[3:] == 0).all()
-    with pytest.raises(ValueError, match="odd"):
-        SeparableConvGRU3D(hid, inp_dim, ctx_dim, kernels=(4, 3, 3))
+    assert gru(h[:, :, :1], x[:, :, :1]).shape == (1, 4, 1, 6, 6)  # T = 1: zero padding in time
     with pytest.raises(ValueError, match="GRU expects"):
-        full(h, x[:, :3], ctx, t)
+        gru(h, x[:, :2])
 
 
-def test_gru_context_bias_is_the_concatenated_input_gru():
-    """A one-pass GRU with a 1x1 'kernel' equals the textbook GRU on [h, x, inp]."""
+def test_heads_shapes_and_ranges():
     torch.manual_seed(0)
-    n, hid, xd, cd = 3, 4, 2, 3
-    gru = SeparableConvGRU3D(hid, xd, cd, kernels=(1, 0, 0))
-    p = gru.passes[0]
-    h, x, inp = torch.randn(n, hid, 2, 2), torch.randn(n, xd, 2, 2), torch.randn(n, cd, 2, 2)
-    out = gru(h, x, gru.context_bias(inp, 1), 1)
-    wzr, wq, wc = p.conv_zr.weight, p.conv_q.weight, p.conv_ctx.weight
-    bz, br, bq = p.conv_ctx.bias.split(hid)
-    wcz, wcr, wcq = wc.split(hid)
-    zr = F.conv2d(torch.cat([h, x, inp], 1), torch.cat([wzr, torch.cat([wcz, wcr])], 1), torch.cat([bz, br]))
-    z, r = torch.sigmoid(zr).split(hid, 1)
-    q = torch.tanh(F.conv2d(torch.cat([r * h, x, inp], 1), torch.cat([wq, wcq], 1), bq))
-    torch.testing.assert_close(out, (1 - z) * h + z * q, rtol=1e-5, atol=1e-6)
-
-
-def test_heads():
-    head = ConfidenceHead(hidden_dim=6, value_dim=5, conf_hidden=4)
-    u = head(torch.randn(2, 6, 3, 3), torch.randn(2, 5, 3, 3))
+    net = torch.randn(2, 6, 3, 4, 5)  # (B, C, T, h, w)
+    assert FlowHead3D(6, 8)(net).shape == (2, 2, 3, 4, 5)
+    assert ConvexMask(6, 8, 4, "convex2d")(net).shape == (2, 9 * 16, 3, 4, 5)
+    assert ConvexMask(6, 8, 4, "convex3d")(net).shape == (2, 27 * 16, 3, 4, 5)
+    u = ConfidenceHead(6, 5, 4)(torch.randn(2, 6, 3, 3), torch.randn(2, 5, 3, 3))
     assert u.shape == (2, 1, 3, 3) and (u > 0).all() and (u < 1).all()
-    with pytest.raises(ValueError, match="ConfidenceHead"):
-        head(torch.randn(2, 6, 3, 3), torch.randn(2, 4, 3, 3))
-    assert DisparityHead(6, 8)(torch.randn(2, 6, 3, 3)).shape == (2, 1, 3, 3)
+    with pytest.raises(ValueError, match="upsample"):
+        ConvexMask(6, 8, 4, "bilinear")
 
 
-@pytest.mark.parametrize("mode", ["convex2d", "convex3d"])
-def test_convex_upsampling_is_a_convex_combination(mode):
-    torch.manual_seed(0)
-    up = ConvexUpsampler(hidden_dim=6, mask_hidden=8, factor=4, mode=mode)
-    b, t = 2, 3
-    net = torch.randn(b * t, 6, 5, 7)
-    const = up(net, torch.full((b * t, 1, 5, 7), 2.5), t)
-    assert const.shape == (b * t, 1, 20, 28)
+@pytest.mark.parametrize("temporal", [False, True])
+def test_convex_upsampling(temporal):
+    b, t, h, w, f = 1, 3, 5, 7, 4
+    taps = 27 if temporal else 9
+    up = convex_upsample_3d if temporal else convex_upsample_2d
+    flow = torch.full((b, 2, t, h, w), 2.5)
+    out = up(flow, torch.randn(b, taps * f * f, t, h, w), f)
+    assert out.shape == (b, 2, t, f * h, f * w)
     # Away from the zero-padded borders a constant field upsamples to factor * constant.
-    inner = const.view(b, t, 1, 20, 28)[:, 1 if mode == "convex3d" else 0 :, :, 4:-4, 4:-4]
-    if mode == "convex3d":
-        inner = inner[:, :1]  # middle frame of three
+    inner = out[:, :, 1:2 if temporal else 0:, f:-f, f:-f]
     torch.testing.assert_close(inner, torch.full_like(inner, 10.0))
-    disp = torch.rand(b * t, 1, 5, 7) * 3
-    out = up(net, disp, t)
-    assert out.min() >= 0 and out.max() <= 4 * disp.max() + 1e-5
+    # A mask that puts all weight on the centre tap copies each coarse value to its f x f cell.
+    mask = torch.full((b, taps, f * f, t, h, w), -1e4)
+    mask[:, taps // 2] = 0
+    flow = torch.randn(b, 2, t, h, w)
+    out = up(flow, mask.view(b, -1, t, h, w), f)
+    torch.testing.assert_close(out, f * flow.repeat_interleave(f, -1).repeat_interleave(f, -2))
 
 
-def test_resize_to_scales_disparity():
-    x = torch.full((1, 1, 4, 6), 3.0)
-    y = resize_to(x, (16, 24), scale_values=True)
-    torch.testing.assert_close(y, torch.full((1, 1, 16, 24), 12.0))
-    assert resize_to(x, (16, 24), scale_values=False).max() == 3.0
-    assert resize_to(x, (4, 6), scale_values=True) is x
+def test_resize_flow_and_video_layout():
+    x = torch.full((2, 2, 4, 6), 3.0)
+    torch.testing.assert_close(resize_flow(x, (16, 24)), torch.full((2, 2, 16, 24), 12.0))
+    torch.testing.assert_close(resize_flow(x, (2, 3)), torch.full((2, 2, 2, 3), 1.5))
+    assert resize_flow(x, (4, 6)) is x
+    y = torch.randn(6, 3, 2, 2)  # (B*T, C, h, w) with B = 2, T = 3
+    v = to_video(y, 3)
+    assert v.shape == (2, 3, 3, 2, 2) and torch.equal(v[1, :, 2], y[5])
+    assert torch.equal(from_video(v), y)
+
+
+def test_update_attention_mixes_frames_and_pixels():
+    torch.manual_seed(0)
+    att = UpdateAttention(8, heads=2)
+    torch.nn.init.normal_(att.time_attn.fc.weight, std=0.1)  # zero-initialised output
+    x = torch.randn(1, 8, 3, 2, 2)
+    y = att(x)
+    x2 = x.clone()
+    x2[:, :, 0, 0, 0] += torch.randn(8)  # not a constant: LayerNorm would remove that
+    d = (att(x2) - y).abs().amax(dim=1)[0]  # (T, h, w)
+    assert d[1, 0, 0] > 0 and d[0, 1, 1] > 0  # other frames (time) and other pixels (space)

@@ -1,5 +1,6 @@
-# A small PPMStereo that trains on a 2-core CPU in minutes (64x128 clips of 5 frames).
-# Same architecture and memory as the paper preset, narrower and with fewer iterations.
+# A small PPMStereo that trains on a 2-core CPU in minutes (64x128 clips of 5 frames): the same
+# modules as the paper preset at smaller widths and kernels, with a trainable CNN as the extra
+# context encoder (ConvNeXt is for the released sizes).
 base: [ppmstereo.yaml]
 model:
   hidden_dim: 32
@@ -13,16 +14,19 @@ model:
     sst_depth: 1
     sst_heads: 4
   context:
-    base_channels: 32
+    kind: cnn
+    base_channels: 16
   update:
     motion_dim: 32
-    corr_hidden: 48
-    flow_hidden: 16
-    gru_kernel_h: 3
+    corr_dims: [48, 32]
+    flow_dims: [16, 16]
+    motion_state_dim: 16
+    gru_horizontal: [7, 3]
     gru_kernel_v: 3
     gru_kernel_t: 3
     head_hidden: 48
-    conf_hidden: 32
     mask_hidden: 64
+    attention_heads: 4
+    conf_hidden: 32
   memory:
     qk_dim: 32

@@ -1,17 +1,16 @@
 """Feature encoder (1/4), SST block (1/16), feature pyramid and context encoders."""
 
 from ppmstereo.encoder.attention import LinearAttentionLayer, TemporalAttentionLayer, linear_attention
-from ppmstereo.encoder.context import ContextCNN, ContextHead, ContextPyramid
+from ppmstereo.encoder.context import CONTEXT_KINDS, ContextCNN, split_context
 from ppmstereo.encoder.feature import FeatureEncoder, encode_pair
 from ppmstereo.encoder.position import interpolate_time, sine_position_encoding_2d
 from ppmstereo.encoder.residual import NORMS, ResidualBlock, make_norm
 from ppmstereo.encoder.sst import FeaturePyramid, SSTBlock
 
 __all__ = [
+    "CONTEXT_KINDS",
     "NORMS",
     "ContextCNN",
-    "ContextHead",
-    "ContextPyramid",
     "FeatureEncoder",
     "FeaturePyramid",
     "LinearAttentionLayer",
@@ -23,4 +22,5 @@ __all__ = [
     "linear_attention",
     "make_norm",
     "sine_position_encoding_2d",
+    "split_context",
 ]

@@ -4,7 +4,8 @@
   (``phi(x) = elu(x) + 1``), used for spatial self-attention and left<->right cross-attention at
   1/16; its cost is linear in the number of pixels.
 * :class:`TemporalAttentionLayer` - softmax attention over the T frames of each pixel, through
-  ``F.scaled_dot_product_attention``; zero-initialised output so that it starts as identity.
+  ``F.scaled_dot_product_attention``; zero-initialised output so that it starts as identity. Also
+  used on the GRU input at 1/16 (the release's ``update_time`` attention).
 """
 
 from __future__ import annotations
@@ -61,11 +62,15 @@ class LinearAttentionLayer(nn.Module):
 
 
 class TemporalAttentionLayer(nn.Module):
-    """Pre-norm softmax self-attention + MLP over a short sequence (the T frames of a pixel).
+    """DynamicStereo's temporal attention: x + fc(proj(attn(norm(x)))) over the T frames of a pixel.
+
+    As released (``TimeAttnBlock``), queries, keys and values are the normalised tokens themselves,
+    split into heads without a projection; the softmax scale is ``1/sqrt(dim / heads)``. The output
+    ``fc`` is zero-initialised, so the layer starts as the identity.
 
     Args:
         dim: token channels.
-        heads: attention heads.
+        heads: attention heads (``dim % heads == 0``).
     """
 
     def __init__(self, dim: int, heads: int) -> None:
@@ -73,21 +78,15 @@ class TemporalAttentionLayer(nn.Module):
         if dim % heads:
             raise ValueError(f"dim {dim} must be divisible by heads {heads}")
         self.heads = heads
-        self.norm1 = nn.LayerNorm(dim)
-        self.qkv = nn.Linear(dim, 3 * dim)
+        self.norm = nn.LayerNorm(dim)
         self.proj = nn.Linear(dim, dim)
-        self.norm2 = nn.LayerNorm(dim)
-        self.mlp = nn.Sequential(nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, dim))
-        # Zero-initialised outputs: the block starts as identity (DynamicStereo's TimeAttnBlock).
-        for lin in (self.proj, self.mlp[2]):
-            nn.init.zeros_(lin.weight)
-            nn.init.zeros_(lin.bias)
+        self.fc = nn.Linear(dim, dim)
+        nn.init.zeros_(self.fc.weight)
+        nn.init.zeros_(self.fc.bias)
 
     def forward(self, x: Tensor) -> Tensor:
         """x: (N, T, C) -> (N, T, C)."""
         n, t, c = x.shape
-        h = self.heads
-        q, k, v = self.qkv(self.norm1(x)).view(n, t, 3, h, c // h).permute(2, 0, 3, 1, 4)
-        att = F.scaled_dot_product_attention(q, k, v)  # (N, H, T, d)
-        x = x + self.proj(att.transpose(1, 2).reshape(n, t, c))
-        return x + self.mlp(self.norm2(x))
+        heads = self.norm(x).view(n, t, self.heads, c // self.heads).transpose(1, 2)  # (N, H, T, d)
+        att = F.scaled_dot_product_attention(heads, heads, heads)
+        return x + self.fc(self.proj(att.transpose(1, 2).reshape(n, t, c)))

@@ -1,45 +1,61 @@
-"""Context encoder on the left view: per-scale GRU hidden ``net`` (tanh) and context ``inp`` (relu).
+"""Context of every scale: GRU hidden ``net`` (tanh) and context ``inp`` (relu), on the left view.
 
-Paper §3.2. The default is a trainable residual CNN (RAFT-Stereo's ``MultiBasicEncoder`` idea):
-one trunk down to 1/4, two more stride-2 stages to 1/8 and 1/16, and a 3x3 head per scale whose
-output is split into ``net`` and ``inp``. The released code's frozen ConvNeXt-V2 + FPN variant is
-:class:`ppmstereo.encoder.convnext.ConvNeXtFPNContext` (needs local weights).
+Paper §3.2, as released. DynamicStereo splits the left feature map of each scale (1/16 after the
+SST block, 1/8, 1/4) into ``net`` / ``inp``. PPMStereo adds an extra context encoder on the left
+image and *averages* its raw output with that split before the tanh / relu
+(``model.context.kind``):
+
+=================  =============================================================================
+``split``          DynamicStereo: the feature split alone
+``convnext_v2_fpn``  PPMStereo release: frozen ConvNeXt-V2-Tiny + trainable FPN (``convnext.py``)
+``cnn``            ours: a trainable residual CNN in the ConvNeXt's place (no pretrained weights)
+=================  =============================================================================
+
+An extra encoder maps (N, 3, H, W) to raw maps ``[x16, x8, x4]`` of ``hidden + context`` channels.
 """
 
 from __future__ import annotations
+
+from typing import Optional
 
 from torch import Tensor, nn
 
 from ppmstereo.encoder.residual import make_norm, residual_stage
 
-ContextPyramid = list[tuple[Tensor, Tensor]]  # [(net, inp)] at 1/16, 1/8, 1/4 (coarse to fine)
+CONTEXT_KINDS = ("split", "cnn", "convnext_v2_fpn")
 
 
-class ContextHead(nn.Module):
-    """3x3 conv to ``hidden_dim + context_dim`` channels split into tanh(net), relu(inp)."""
+def split_context(feature: Tensor, extra: Optional[Tensor], hidden_dim: int) -> tuple[Tensor, Tensor]:
+    """(net, inp) from a left feature map, averaged with the extra encoder's map when given.
 
-    def __init__(self, in_channels: int, hidden_dim: int, context_dim: int) -> None:
-        super().__init__()
-        self.conv = nn.Conv2d(in_channels, hidden_dim + context_dim, 3, padding=1)
-        self.hidden_dim = hidden_dim
-
-    def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """(N, C, h, w) -> net (N, hidden_dim, h, w), inp (N, context_dim, h, w)."""
-        net, inp = self.conv(x).split([self.hidden_dim, self.conv.out_channels - self.hidden_dim], 1)
-        return net.tanh(), inp.relu()
+    Args:
+        feature: (N, hidden_dim + context_dim, h, w) left features of one scale.
+        extra: the extra context encoder's map of that scale, same shape, or None.
+    Returns:
+        net = tanh(...)[:, :hidden_dim] and inp = relu(...)[:, hidden_dim:].
+    """
+    if extra is not None and extra.shape != feature.shape:
+        raise ValueError(f"extra context {tuple(extra.shape)} must match the features {tuple(feature.shape)}")
+    net, inp = feature.split([hidden_dim, feature.shape[1] - hidden_dim], dim=1)
+    if extra is not None:
+        e_net, e_inp = extra.split([hidden_dim, feature.shape[1] - hidden_dim], dim=1)
+        net, inp = (net + e_net) / 2.0, (inp + e_inp) / 2.0
+    return net.tanh(), inp.relu()
 
 
 class ContextCNN(nn.Module):
-    """Trainable context encoder: (N, 3, H, W) -> [(net, inp)] at 1/16, 1/8 and 1/4.
+    """Trainable extra context encoder: (N, 3, H, W) -> raw maps [x16, x8, x4].
+
+    A RAFT-style residual trunk to 1/4, two stride-2 stages to 1/8 and 1/16, and a 3x3 conv per
+    scale to ``out_channels`` (= hidden + context, the feature encoder's width).
 
     Args:
-        hidden_dim: channels of ``net`` (GRU hidden state).
-        context_dim: channels of ``inp``.
+        out_channels: channels of each output map.
         base_channels: stem width; stages use 1x, 1.5x and 2x of it.
         norm: normalisation of the trunk (see ``residual.NORMS``).
     """
 
-    def __init__(self, hidden_dim: int, context_dim: int, base_channels: int = 64, norm: str = "instance") -> None:
+    def __init__(self, out_channels: int, base_channels: int = 64, norm: str = "instance") -> None:
         super().__init__()
         c1, c2, c3 = base_channels, base_channels * 3 // 2, base_channels * 2
         self.stem = nn.Sequential(
@@ -52,15 +68,15 @@ class ContextCNN(nn.Module):
         )
         self.down8 = residual_stage(c3, c3, norm, stride=2)
         self.down16 = residual_stage(c3, c3, norm, stride=2)
-        self.heads = nn.ModuleList([ContextHead(c3, hidden_dim, context_dim) for _ in range(3)])
-        self.hidden_dim = hidden_dim
-        self.context_dim = context_dim
+        self.heads = nn.ModuleList([nn.Conv2d(c3, out_channels, 3, padding=1) for _ in range(3)])
+        self.out_channels = out_channels
 
-    def forward(self, images: Tensor) -> ContextPyramid:
-        """images: (N, 3, H, W) in [-1, 1] -> [(net, inp)] coarse to fine (1/16, 1/8, 1/4)."""
+    def forward(self, images: Tensor) -> list[Tensor]:
+        """images: (N, 3, H, W) in [-1, 1] -> [x16, x8, x4], each (N, out_channels, h, w)."""
         if images.dim() != 4 or images.shape[1] != 3:
             raise ValueError(f"ContextCNN expects (N, 3, H, W), got {tuple(images.shape)}")
         x4 = self.trunk(self.stem(images))
         x8 = self.down8(x4)
         x16 = self.down16(x8)
         return [head(x) for head, x in zip(self.heads, (x16, x8, x4))]
+

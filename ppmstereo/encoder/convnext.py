@@ -3,15 +3,12 @@
 ``model.context.kind: convnext_v2_fpn``. The backbone (dims 96/192/384/768, depths 3/3/9/3,
 strides 4/8/16/32) follows the ConvNeXt-V2 paper (Woo et al. 2023) with the parameter names of
 its public checkpoints (``downsample_layers.*``, ``stages.*.dwconv|norm|pwconv1|grn|pwconv2``),
-so a local ``convnextv2_tiny_*.pt`` loads by name. The weights are REQUIRED: nothing is ever
-downloaded, and a missing path raises an error naming the config key.
+so a local ``convnextv2_tiny_*.pt`` loads by name. Nothing is ever downloaded.
 
-The FPN (as released): from 1/32, ``upsample x2 -> conv3x3 -> concat(backbone level) -> conv1x1
--> InstanceNorm -> ReLU -> conv3x3`` down to 1/16, 1/8 and 1/4; each output (``hidden_dim +
-context_dim`` channels) is split into ``net`` (tanh) and ``inp`` (relu).
-
-Not reproduced: the release also averages these with the feature encoder's 1/4 split before the
-tanh/relu; here the FPN output is used alone (the model's context interface takes the image only).
+The FPN (as released): from 1/32, ``nearest x2 -> conv3x3 -> InstanceNorm -> ReLU``, concatenated
+after the backbone level, then ``conv1x1 -> InstanceNorm -> ReLU -> conv3x3``, down to 1/16, 1/8
+and 1/4. The model averages each raw map with the feature split of that scale
+(``context.split_context``) before the tanh / relu.
 """
 
 from __future__ import annotations
@@ -23,7 +20,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ppmstereo.encoder.context import ContextPyramid
 
 TINY_DIMS = (96, 192, 384, 768)
 TINY_DEPTHS = (3, 3, 9, 3)
@@ -92,6 +88,7 @@ class ConvNeXtV2(nn.Module):
 
 
 def _decode(in_channels: int, out_channels: int) -> nn.Sequential:
+    """concat(skip, up) -> conv1x1 -> InstanceNorm -> ReLU -> conv3x3, as released."""
     return nn.Sequential(
         nn.Conv2d(in_channels, out_channels, 1),
         nn.InstanceNorm2d(out_channels),
@@ -100,39 +97,51 @@ def _decode(in_channels: int, out_channels: int) -> nn.Sequential:
     )
 
 
+def _upconv(in_channels: int, out_channels: int) -> nn.Sequential:
+    """nearest x2 -> conv3x3 -> InstanceNorm -> ReLU, as released (``nn.Upsample`` default mode)."""
+    return nn.Sequential(
+        nn.Upsample(scale_factor=2, mode="nearest"),
+        nn.Conv2d(in_channels, out_channels, 3, padding=1),
+        nn.InstanceNorm2d(out_channels),
+        nn.ReLU(inplace=True),
+    )
+
+
 class ConvNeXtFPNContext(nn.Module):
-    """Frozen ConvNeXt-V2 + trainable FPN: (N, 3, H, W) -> [(net, inp)] at 1/16, 1/8, 1/4.
+    """Frozen ConvNeXt-V2 + trainable top-down FPN: (N, 3, H, W) -> raw maps [x16, x8, x4].
+
+    The images are the network's [-1, 1] input (the release does not ImageNet-normalise them).
 
     Args:
-        backbone: a :class:`ConvNeXtV2` with loaded weights (frozen here).
-        hidden_dim, context_dim: channels of ``net`` and ``inp``.
+        backbone: a :class:`ConvNeXtV2` (frozen here; weights from a local file or a checkpoint).
+        out_channels: channels of each map (hidden + context = 256 as released).
     """
 
-    def __init__(self, backbone: ConvNeXtV2, hidden_dim: int, context_dim: int) -> None:
+    def __init__(self, backbone: ConvNeXtV2, out_channels: int) -> None:
         super().__init__()
         self.convnext = backbone.requires_grad_(False)
         d4, d8, d16, d32 = backbone.dims
-        c = hidden_dim + context_dim
-        self.upconv_16 = nn.Conv2d(d32, c, 3, padding=1)
-        self.upconv_8 = nn.Conv2d(c, c, 3, padding=1)
-        self.upconv_4 = nn.Conv2d(c, c, 3, padding=1)
+        c = out_channels
+        self.upconv_16 = _upconv(d32, c)
+        self.upconv_8 = _upconv(c, c)
+        self.upconv_4 = _upconv(c, c)
         self.decode_16x = _decode(c + d16, c)
         self.decode_8x = _decode(c + d8, c)
         self.decode_4x = _decode(c + d4, c)
-        self.hidden_dim, self.context_dim = hidden_dim, context_dim
+        self.out_channels = c
 
-    def forward(self, images: Tensor) -> ContextPyramid:
+    def train(self, mode: bool = True) -> "ConvNeXtFPNContext":
+        super().train(mode)
+        self.convnext.eval()  # frozen: always in inference mode (as released)
+        return self
+
+    def forward(self, images: Tensor) -> list[Tensor]:
         with torch.no_grad():
             x4, x8, x16, x32 = self.convnext(images)
-        outs = []
-        x = x32
-        for up, dec, skip in ((self.upconv_16, self.decode_16x, x16), (self.upconv_8, self.decode_8x, x8),
-                              (self.upconv_4, self.decode_4x, x4)):
-            x = up(F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False))
-            x = dec(torch.cat([x, skip], dim=1))
-            net, inp = x.split([self.hidden_dim, self.context_dim], dim=1)
-            outs.append((net.tanh(), inp.relu()))
-        return outs
+        x16 = self.decode_16x(torch.cat([x16, self.upconv_16(x32)], dim=1))
+        x8 = self.decode_8x(torch.cat([x8, self.upconv_8(x16)], dim=1))
+        x4 = self.decode_4x(torch.cat([x4, self.upconv_4(x8)], dim=1))
+        return [x16, x8, x4]
 
 
 def load_convnext_weights(backbone: ConvNeXtV2, path: str) -> None:
@@ -157,15 +166,16 @@ def load_convnext_weights(backbone: ConvNeXtV2, path: str) -> None:
         )
 
 
-def build_convnext_context(weights: Optional[str], hidden_dim: int, context_dim: int) -> ConvNeXtFPNContext:
-    """The ``convnext_v2_fpn`` context encoder from a local weights file (required)."""
-    if not weights:
-        raise FileNotFoundError(
-            "model.context.kind=convnext_v2_fpn needs local ConvNeXt-V2-Tiny weights: set "
-            "model.context.weights=/path/to/convnextv2_tiny.pt (nothing is downloaded)"
-        )
-    if not Path(weights).is_file():
-        raise FileNotFoundError(f"ConvNeXt-V2 weights not found: {weights} (model.context.weights)")
+def build_convnext_context(weights: Optional[str], out_channels: int) -> ConvNeXtFPNContext:
+    """The ``convnext_v2_fpn`` context encoder.
+
+    ``weights``: a local ConvNeXt-V2-Tiny file to initialise the frozen backbone (needed to train
+    from scratch; nothing is ever downloaded). None leaves it uninitialised, for a model whose
+    weights come from a (converted) checkpoint; training refuses that (see ``training/``).
+    """
     backbone = ConvNeXtV2()
-    load_convnext_weights(backbone, weights)
-    return ConvNeXtFPNContext(backbone, hidden_dim, context_dim)
+    if weights:
+        if not Path(weights).is_file():
+            raise FileNotFoundError(f"ConvNeXt-V2 weights not found: {weights} (model.context.weights)")
+        load_convnext_weights(backbone, weights)
+    return ConvNeXtFPNContext(backbone, out_channels)

@@ -36,13 +36,12 @@ def sine_position_encoding_2d(channels: int, height: int, width: int, device, dt
 
 
 def interpolate_time(embedding: Tensor, frames: int) -> Tensor:
-    """Resample a learned (1, T0, C) time embedding to (1, frames, C), linear, aligned corners.
+    """Resample a learned (1, T0, C) time embedding to (1, frames, C) by nearest neighbour.
 
-    ``frames == T0`` returns it unchanged; ``frames == 1`` takes the first entry.
+    Nearest, as the released DynamicStereo / PPMStereo (``F.interpolate(mode="nearest")`` along
+    time); ``frames == T0`` returns it unchanged.
     """
     if embedding.shape[1] == frames:
         return embedding
-    if frames == 1 or embedding.shape[1] == 1:
-        return embedding[:, :1].expand(1, frames, embedding.shape[2])
-    out = F.interpolate(embedding.transpose(1, 2), size=frames, mode="linear", align_corners=True)
+    out = F.interpolate(embedding.transpose(1, 2), size=frames, mode="nearest")
     return out.transpose(1, 2)

@@ -21,7 +21,10 @@ def make_norm(kind: str, channels: int) -> nn.Module:
 
 
 class ResidualBlock(nn.Module):
-    """Two 3x3 convs with norm + ReLU and a (projected) skip connection, as RAFT's encoder.
+    """Two 3x3 convs with norm + ReLU and a projected skip connection (DynamicStereo's encoder).
+
+    The skip is always a 1x1 conv + norm, also when the shape does not change: the released
+    DynamicStereo / PPMStereo encoders store (and use) that projection in every block.
 
     Args:
         in_channels, out_channels: channel counts.
@@ -36,12 +39,10 @@ class ResidualBlock(nn.Module):
         self.norm1 = make_norm(norm, out_channels)
         self.norm2 = make_norm(norm, out_channels)
         self.relu = nn.ReLU(inplace=True)
-        self.downsample: nn.Module = nn.Identity()
-        if stride != 1 or in_channels != out_channels:
-            self.downsample = nn.Sequential(
-                nn.Conv2d(in_channels, out_channels, 1, stride=stride),
-                make_norm(norm, out_channels),
-            )
+        self.downsample = nn.Sequential(
+            nn.Conv2d(in_channels, out_channels, 1, stride=stride),
+            make_norm(norm, out_channels),
+        )
         self.out_channels = out_channels
 
     def forward(self, x: Tensor) -> Tensor:

@@ -1,7 +1,7 @@
 """SST block at 1/16 and the three-scale feature pyramid (paper §3.1, DynamicStereo §3.2).
 
 The 1/16 features of both views get a 2-D sine position encoding and a learned time embedding
-(sized to the training clip, interpolated to T), then ``depth`` rounds of
+(sized to the training clip, nearest-resampled to T as released), then ``depth`` rounds of
 
 1. spatial self-attention within each image (linear attention),
 2. stereo cross-attention left <-> right (linear attention, shared layer both ways),
@@ -85,7 +85,7 @@ class FeaturePyramid(nn.Module):
         l16, r16 = (x.reshape(n, c, h // 4, w // 4) for x in self.sst(l16, r16))
 
         def eighth(x4: Tensor, x16: Tensor) -> Tensor:
-            up = F.interpolate(x16, size=(h // 2, w // 2), mode="bilinear", align_corners=False)
+            up = F.interpolate(x16, size=(h // 2, w // 2), mode="bilinear", align_corners=True)
             return 0.5 * (F.avg_pool2d(x4, 2) + up)
 
         return [(l16, r16), (eighth(left, l16), eighth(right, r16)), (left, right)]

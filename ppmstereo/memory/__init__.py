@@ -72,17 +72,18 @@ def build_selector(cfg: Any) -> FrameSelector:
     raise ValueError(f"memory.policy {policy!r} has no selector")  # pragma: no cover
 
 
-def build_memory(cfg: Any, *, context_dim: int, value_dim: int) -> MemoryReadout:
+def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: bool = True) -> MemoryReadout:
     """Build the memory of one scale from the ``model.memory`` config node.
 
     Args:
         cfg: a :class:`ppmstereo.config.MemoryConfig` or its DictConfig node.
         context_dim: channels of ``inp`` (queries/keys are projected from it).
         value_dim: channels of F_cost (values and output).
+        with_values: ``policy: none`` only: keep the value projection (for a confidence head).
     """
     policy = _choice("policy", cfg.policy, POLICIES)
     if policy == "none":
-        return NoMemory(context_dim, value_dim)
+        return NoMemory(context_dim, value_dim, with_values=with_values)
     selector = build_selector(cfg)
     pe = None
     if cfg.play and cfg.use_pe:

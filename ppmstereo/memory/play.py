@@ -24,9 +24,9 @@ _EPS = 1e-6
 def play_weights(scores: Tensor, valid: Optional[Tensor] = None, mode: str = "sum") -> Tensor:
     """Normalised key weights over the picked frames of each query.
 
-    Scores are clamped at 0 first: S can be negative when the confidence term is off and the
-    similarity is negative, and a sign flip of a key would invert its attention. A row whose
-    scores sum to ~0 gets uniform weights (S/ΣS would be 0/0 there).
+    ``sum`` clamps scores at 0 first: S can be negative when the confidence term is off and the
+    similarity is negative, and a sign flip of a key would invert its attention. ``mean`` follows
+    the release and does not clamp. A row whose scores sum to ~0 gets uniform weights.
 
     Args:
         scores: (B, T, K) QAM scores of the picked frames.
@@ -40,13 +40,20 @@ def play_weights(scores: Tensor, valid: Optional[Tensor] = None, mode: str = "su
     if mode not in WEIGHT_MODES:
         raise ValueError(f"weights must be one of {WEIGHT_MODES}, got {mode!r}")
     mask = torch.ones_like(scores) if valid is None else valid.to(scores.dtype)
+    n = mask.sum(dim=-1, keepdim=True).clamp_min(1.0)
+    if mode == "mean":
+        # As released: S / mean(S), no clamp (per query; the release's mean over the whole batch
+        # is a bug we do not copy). A mean of ~0 would divide by zero there: uniform weights here.
+        s = scores * mask
+        total = s.sum(dim=-1, keepdim=True)
+        degenerate = total.abs() <= _EPS
+        return torch.where(degenerate, mask, s * n / torch.where(degenerate, n, total))
     s = scores.clamp_min(0.0) * mask
     total = s.sum(dim=-1, keepdim=True)
-    n = mask.sum(dim=-1, keepdim=True).clamp_min(1.0)
     degenerate = total <= _EPS
     s = torch.where(degenerate, mask, s)
     total = torch.where(degenerate, n, total)
-    return s / total if mode == "sum" else s * n / total
+    return s / total
 
 
 class LearnedTemporalPE(nn.Module):

@@ -86,16 +86,17 @@ class _ProjectedValues(MemoryReadout):
 class NoMemory(_ProjectedValues):
     """``policy: none``: no read-out, F_agg = F_cost (the baseline of Table 2).
 
-    Stores nothing and selects nothing. ``values`` keeps the to_v projection so the model's
-    confidence head sees the same input as with memory.
+    Stores nothing and selects nothing. With ``with_values`` it keeps the ``to_v`` projection so
+    that the confidence head sees the same input as with memory; DynamicStereo has neither.
     """
 
-    def __init__(self, context_dim: int, value_dim: int) -> None:
+    def __init__(self, context_dim: int, value_dim: int, with_values: bool = True) -> None:
         super().__init__()
         self.value_dim = value_dim
         self.out_channels = value_dim
         self.qk_dim = context_dim
-        self.to_v = nn.Conv2d(value_dim, value_dim, 1, bias=False)
+        if with_values:
+            self.to_v = nn.Conv2d(value_dim, value_dim, 1, bias=False)
 
     def prepare(self, inp: Tensor) -> MemoryKeys:
         check_video("inp", inp)

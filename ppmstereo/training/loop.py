@@ -4,8 +4,9 @@ Exact resume (STYLE.md rule 7): the data order is a function of ``(seed, epoch)`
 (:class:`~ppmstereo.training.distributed.ResumableShardSampler`), every sample's random
 augmentation is seeded from ``(seed, epoch, index)`` (:class:`SeededDataset`), the loader has its
 own generator so building an iterator mid-epoch does not move the global RNG, and a checkpoint
-stores the data position and every RNG state. On CPU a run killed and resumed therefore ends
-with the same weights, bit for bit, as an uninterrupted one.
+stores the data position and every RNG state. On CPU, where :func:`configure_determinism` always
+turns on PyTorch's deterministic algorithms, a run killed and resumed therefore ends with the same
+weights, bit for bit, as an uninterrupted one, at any thread count.
 """
 
 from __future__ import annotations
@@ -214,6 +215,7 @@ def restore_or_init(tr: Trainer) -> TrainState:
     if last.is_file():
         payload = load_checkpoint(last, map_location="cpu")
         return _restore(tr, payload, last)
+    _check_frozen_context_weights(tr.cfg)
     if tr.cfg.train.init_weights:
         report = load_pretrained(
             tr.bare_model, tr.cfg.train.init_weights,
@@ -226,6 +228,17 @@ def restore_or_init(tr: Trainer) -> TrainState:
             f"{len(report['unexpected'])} unexpected keys {report['unexpected'][:10]}"
         )
     return TrainState()
+
+
+def _check_frozen_context_weights(cfg: DictConfig) -> None:
+    """The frozen ConvNeXt context must come from somewhere: a local file or ``init_weights``."""
+    ctx = cfg.model.context
+    if ctx.kind == "convnext_v2_fpn" and not ctx.weights and not cfg.train.init_weights:
+        raise UserError(
+            "model.context.kind=convnext_v2_fpn trains with a frozen, pretrained ConvNeXt-V2-Tiny: set "
+            "model.context.weights=/path/to/convnextv2_tiny.pt (a local file; nothing is downloaded), "
+            "or train.init_weights=<converted checkpoint>, or use model.context.kind=cnn|split"
+        )
 
 
 def _restore(tr: Trainer, payload: dict, path: Path) -> TrainState:
@@ -513,23 +526,47 @@ def run_validation(tr: Trainer, step: int) -> None:
     barrier(tr.info)
 
 
-def configure_determinism(cfg: DictConfig, device: torch.device) -> None:
-    """Deterministic kernels if asked; cuDNN autotuning otherwise (fixed-size crops)."""
-    if cfg.train.deterministic:
+def configure_determinism(cfg: DictConfig, device: torch.device) -> tuple[bool, bool, bool]:
+    """Deterministic kernels on CPU always, on CUDA if ``train.deterministic``; else cuDNN autotuning.
+
+    On CPU with more than one thread, ``index_put_(accumulate=True)`` -- the backward of advanced
+    indexing, e.g. the memory read-out's gather of the picked frames -- adds with parallel atomic
+    float adds, whose order depends on thread timing: at 2 threads two 8-step runs differed by
+    ~5e-4 in the weights. PyTorch's deterministic mode makes it add serially, which measured no
+    slower (the atomic adds contend). On CUDA deterministic kernels cost speed, so they stay opt-in
+    there; otherwise cuDNN autotunes (the crops have a fixed size).
+
+    Returns:
+        The previous ``(deterministic, warn_only, cudnn.benchmark)``, for :func:`restore_determinism`.
+    """
+    previous = (
+        torch.are_deterministic_algorithms_enabled(),
+        torch.is_deterministic_algorithms_warn_only_enabled(),
+        torch.backends.cudnn.benchmark,
+    )
+    if cfg.train.deterministic or device.type == "cpu":
         torch.use_deterministic_algorithms(True, warn_only=True)
         torch.backends.cudnn.benchmark = False
     elif device.type == "cuda":
         torch.backends.cudnn.benchmark = True
+    return previous
+
+
+def restore_determinism(previous: tuple[bool, bool, bool]) -> None:
+    """Undo :func:`configure_determinism` (the settings are process-wide)."""
+    enabled, warn_only, benchmark = previous
+    torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+    torch.backends.cudnn.benchmark = benchmark
 
 
 def run_training(cfg: DictConfig, command: Optional[list[str]] = None) -> Path:
     """Train (or resume) the run ``<run.dir>/<run.name>`` to ``train.steps``; return its dir."""
     info = init_distributed(cfg.train.device, cfg.train.ddp_backend)
     tr: Optional[Trainer] = None
+    previous = configure_determinism(cfg, info.device)
     try:
         run_dir = prepare_run_dir(cfg, command, info)
         seed_everything(cfg.train.seed + info.rank)
-        configure_determinism(cfg, info.device)
         tr = build_trainer(cfg, info, run_dir)
         state = restore_or_init(tr)
         tr.logger.start(state.step)
@@ -539,6 +576,7 @@ def run_training(cfg: DictConfig, command: Optional[list[str]] = None) -> Path:
         if tr is not None:
             tr.logger.close()
         cleanup_distributed()
+        restore_determinism(previous)
 
 
 def _train_to_end(tr: Trainer, state: TrainState) -> None:

@@ -1,19 +1,26 @@
-"""Update block: motion encoder, 3-D separable ConvGRU, disparity and confidence heads, upsampling."""
+"""Update block: motion encoder, 3-D separable ConvGRU, flow / mask / confidence heads, upsampling."""
 
-from ppmstereo.update.block import UpdateBlock
-from ppmstereo.update.gru import SeparableConvGRU3D, TemporalConv
-from ppmstereo.update.heads import ConfidenceHead, DisparityHead
-from ppmstereo.update.motion import MotionEncoder
-from ppmstereo.update.upsample import UPSAMPLE_MODES, ConvexUpsampler, resize_to
+from ppmstereo.update.attention import UpdateAttention
+from ppmstereo.update.block import UpdateBlock, from_video, to_video
+from ppmstereo.update.gru import AxisGRU, SeparableConvGRU3D
+from ppmstereo.update.heads import MASK_KINDS, ConfidenceHead, ConvexMask, FlowHead3D
+from ppmstereo.update.motion import CorrMixer, MotionEncoder
+from ppmstereo.update.upsample import convex_upsample_2d, convex_upsample_3d, resize_flow
 
 __all__ = [
-    "UPSAMPLE_MODES",
+    "MASK_KINDS",
+    "AxisGRU",
     "ConfidenceHead",
-    "ConvexUpsampler",
-    "DisparityHead",
+    "ConvexMask",
+    "CorrMixer",
+    "FlowHead3D",
     "MotionEncoder",
     "SeparableConvGRU3D",
-    "TemporalConv",
+    "UpdateAttention",
     "UpdateBlock",
-    "resize_to",
+    "convex_upsample_2d",
+    "convex_upsample_3d",
+    "from_video",
+    "resize_flow",
+    "to_video",
 ]

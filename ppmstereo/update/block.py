@@ -1,18 +1,51 @@
-"""The update block of one scale: motion encoder, GRU, disparity / confidence heads, upsampler."""
+"""The update block of one scale (paper §3.4, as released): motion encoder, [attention,] GRU, heads.
+
+One refinement iteration, in the release's order (``forward_update_block``):
+
+    F_cost, m = motion(corr(flow), flow, m)        # m: recurrent motion state (PPMStereo)
+    v = to_v(F_cost); u = conf([net, v])            # memory values, confidence (PPMStereo)
+    F_agg = PPM(F_cost, v, u)                        # the memory read-out (model / memory/)
+    x = [inp, F_cost(, F_agg)]; x = attn(x) at 1/16
+    net = GRU(net, x); Δflow = flow_head(net); mask = convex_mask(net)
+
+The memory lives in ``ppmstereo.memory``; this block only holds the per-scale convolutions.
+"""
 
 from __future__ import annotations
 
-from torch import nn
+from typing import Optional
 
+import torch
+from torch import Tensor, nn
+
+from ppmstereo.update.attention import UpdateAttention
 from ppmstereo.update.gru import SeparableConvGRU3D
-from ppmstereo.update.heads import ConfidenceHead, DisparityHead
+from ppmstereo.update.heads import ConfidenceHead, ConvexMask, FlowHead3D
 from ppmstereo.update.motion import MotionEncoder
-from ppmstereo.update.upsample import ConvexUpsampler
+
+
+def to_video(x: Tensor, frames: int) -> Tensor:
+    """(B*T, C, h, w) -> (B, C, T, h, w)."""
+    return x.unflatten(0, (-1, frames)).transpose(1, 2)
+
+
+def from_video(x: Tensor) -> Tensor:
+    """(B, C, T, h, w) -> (B*T, C, h, w)."""
+    return x.transpose(1, 2).flatten(0, 1)
 
 
 class UpdateBlock(nn.Module):
-    """Container of the per-scale update modules; the iteration itself lives in ``model.py``
-    because the memory read-out sits between the motion encoder and the GRU (Algorithm 1).
+    """Per-scale update modules.
+
+    Args:
+        motion: the motion encoder.
+        gru: the 3-D separable ConvGRU; its input is ``[inp, F_cost]`` plus ``F_agg`` when
+            ``memory_input``.
+        flow_head: Δflow from the hidden state.
+        mask: convex-upsampling weights.
+        conf_head: confidence head (PPMStereo), or None (DynamicStereo).
+        attention: attention on the GRU input (the release uses it at 1/16 only), or None.
+        memory_input: the GRU reads the memory output F_agg (PPMStereo) next to F_cost.
     """
 
     def __init__(
@@ -20,15 +53,37 @@ class UpdateBlock(nn.Module):
         *,
         motion: MotionEncoder,
         gru: SeparableConvGRU3D,
-        disp_head: DisparityHead,
-        conf_head: ConfidenceHead,
-        upsampler: ConvexUpsampler,
+        flow_head: FlowHead3D,
+        mask: ConvexMask,
+        conf_head: Optional[ConfidenceHead] = None,
+        attention: Optional[UpdateAttention] = None,
+        memory_input: bool = True,
     ) -> None:
         super().__init__()
         self.motion = motion
         self.gru = gru
-        self.disp_head = disp_head
+        self.flow_head = flow_head
+        self.mask = mask
         self.conf_head = conf_head
-        self.upsampler = upsampler
-        self.hidden_dim = gru.hidden_dim
-        self.cost_dim = motion.out_channels
+        self.attention = attention
+        self.memory_input = memory_input
+
+    def forward(
+        self, net: Tensor, inp: Tensor, f_cost: Tensor, f_agg: Optional[Tensor], frames: int
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """GRU step and heads.
+
+        Args:
+            net: (B*T, hidden, h, w) hidden state; inp: (B*T, context, h, w);
+            f_cost: (B*T, C, h, w); f_agg: (B*T, C, h, w) (when ``memory_input``) or None.
+        Returns:
+            net (B*T, hidden, h, w), mask (B, taps f², T, h, w), Δflow (B*T, 2, h, w).
+        """
+        parts = [inp, f_cost] + ([f_agg] if self.memory_input else [])
+        if any(p is None for p in parts):
+            raise ValueError("this update block reads F_agg (memory_input=True) but got None")
+        x = to_video(torch.cat(parts, dim=1), frames)
+        if self.attention is not None:
+            x = self.attention(x)
+        h = self.gru(to_video(net, frames), x)
+        return from_video(h), self.mask(h), from_video(self.flow_head(h))

@@ -1,48 +1,69 @@
-"""Disparity head (delta disparity) and confidence head ``u = conf_net([net, v])`` (§3.5, §3.6)."""
+"""Heads of the update block: 3-D flow head, convex-upsampling masks, confidence head."""
 
 from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
 
-from ppmstereo.update.pointwise import PointwiseConv
+MASK_KINDS = ("convex2d", "convex3d")
 
 
-class DisparityHead(nn.Module):
-    """Two 3x3 convs: GRU hidden (N, C, h, w) -> disparity update (N, 1, h, w)."""
+class FlowHead3D(nn.Module):
+    """Δflow from the hidden state: Conv3d 3x3x3 -> ReLU -> Conv3d 3x3x3 to 2 channels (x, y).
 
-    def __init__(self, hidden_dim: int, head_hidden: int) -> None:
+    (B, hidden_dim, T, h, w) -> (B, 2, T, h, w).
+    """
+
+    def __init__(self, hidden_dim: int, mid_channels: int = 256) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(hidden_dim, head_hidden, 3, padding=1)
-        self.conv2 = nn.Conv2d(head_hidden, 1, 3, padding=1)
+        self.conv1 = nn.Conv3d(hidden_dim, mid_channels, 3, padding=1)
+        self.conv2 = nn.Conv3d(mid_channels, 2, 3, padding=1)
         self.relu = nn.ReLU(inplace=True)
 
     def forward(self, net: Tensor) -> Tensor:
         return self.conv2(self.relu(self.conv1(net)))
 
 
-class ConfidenceHead(nn.Module):
-    """QAM confidence map (§3.6): sigmoid(conv1x1(relu(conv3x3([net, v])))) in (0, 1).
+class ConvexMask(nn.Module):
+    """Convex-upsampling weights from the hidden state, scaled by 0.25 (RAFT: balances gradients).
 
-    Args:
-        hidden_dim: channels of ``net``.
-        value_dim: channels of ``v``.
-        conf_hidden: width of the first conv.
+    ``convex2d``: Conv2d 3x3 -> ReLU -> 1x1 to ``9 f²`` (RAFT, DynamicStereo);
+    ``convex3d``: Conv3d 3x3x3 -> ReLU -> 1x1x1 to ``27 f²`` (PPMStereo's ``mask_3d``).
+    (B, hidden_dim, T, h, w) -> (B, taps f², T, h, w).
     """
 
-    def __init__(self, hidden_dim: int, value_dim: int, conf_hidden: int) -> None:
+    def __init__(self, hidden_dim: int, mid_channels: int, factor: int = 4, kind: str = "convex2d") -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(hidden_dim + value_dim, conf_hidden, 3, padding=1)
-        self.conv2 = PointwiseConv(conf_hidden, 1)
+        if kind not in MASK_KINDS:
+            raise ValueError(f"upsample must be one of {MASK_KINDS}, got {kind!r}")
+        self.kind, self.factor = kind, factor
+        self.taps = 9 if kind == "convex2d" else 27
+        conv = nn.Conv2d if kind == "convex2d" else nn.Conv3d
+        self.conv1 = conv(hidden_dim, mid_channels, 3, padding=1)
+        self.conv2 = conv(mid_channels, self.taps * factor * factor, 1)
         self.relu = nn.ReLU(inplace=True)
-        self.in_channels = hidden_dim + value_dim
+
+    def forward(self, net: Tensor) -> Tensor:
+        if self.kind == "convex3d":
+            return 0.25 * self.conv2(self.relu(self.conv1(net)))
+        b, c, t, h, w = net.shape
+        x = net.transpose(1, 2).reshape(b * t, c, h, w)
+        m = 0.25 * self.conv2(self.relu(self.conv1(x)))
+        return m.view(b, t, -1, h, w).transpose(1, 2)
+
+
+class ConfidenceHead(nn.Module):
+    """u = σ(conv1x1(ReLU(conv3x3([net, v])))) in (0, 1), per pixel (the release's "uncertainty").
+
+    Computed from the hidden state *before* this iteration's update and the values v (paper §3.6).
+    (N, hidden_dim, h, w), (N, value_dim, h, w) -> (N, 1, h, w).
+    """
+
+    def __init__(self, hidden_dim: int, value_dim: int, mid_channels: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(hidden_dim + value_dim, mid_channels, 3, padding=1)
+        self.conv2 = nn.Conv2d(mid_channels, 1, 1)
+        self.relu = nn.ReLU(inplace=True)
 
     def forward(self, net: Tensor, v: Tensor) -> Tensor:
-        """net (N, hidden, h, w), v (N, value, h, w) -> u (N, 1, h, w)."""
-        x = torch.cat([net, v], dim=1)
-        if x.shape[1] != self.in_channels:
-            raise ValueError(
-                f"ConfidenceHead expects {self.in_channels} channels in [net, v], got "
-                f"{tuple(net.shape)} and {tuple(v.shape)}"
-            )
-        return torch.sigmoid(self.conv2(self.relu(self.conv1(x))))
+        return torch.sigmoid(self.conv2(self.relu(self.conv1(torch.cat([net, v], dim=1)))))

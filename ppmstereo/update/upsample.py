@@ -1,70 +1,55 @@
-"""Convex upsampling x4 (RAFT §3.3) in 2-D, and the released code's 3-D (space-time) variant.
+"""Upsampling of the 2-channel flow to full resolution (RAFT's convex combination, as released).
 
-Each fine pixel is a convex combination (softmax weights predicted from the GRU hidden state) of
-the 3x3 coarse neighbours (``convex2d``) or of the 3x3x3 spatio-temporal neighbours
-(``convex3d``), with zero padding at the borders. Disparity values are scaled by the factor.
+* :func:`convex_upsample_2d`: each fine pixel is a softmax-weighted mix of the 3x3 coarse
+  neighbours of its cell (RAFT, DynamicStereo).
+* :func:`convex_upsample_3d`: the same over the 3x3x3 spatio-temporal neighbours (PPMStereo's
+  ``convex_upsample_3d``), zero-padded in T, h and w.
+* :func:`resize_flow`: bilinear, ``align_corners=True``, values times the size ratio (the coarse
+  stages' x2 / x4 after the convex step, and the hand-off between scales).
 """
 
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
-
-UPSAMPLE_MODES = ("convex2d", "convex3d")
+from torch import Tensor
 
 
-def _neighbours_2d(x: Tensor) -> Tensor:
-    """(N, 1, h, w) -> (N, 9, h, w) 3x3 neighbourhood, zero padded."""
-    n, _, h, w = x.shape
-    return F.unfold(x, 3, padding=1).view(n, 9, h, w)
+def _neighbours(x: Tensor, temporal: bool) -> Tensor:
+    """Zero-padded 3x3 (or 3x3x3) neighbours, row-major over (dt, dy, dx).
 
-
-def _neighbours_3d(x: Tensor, frames: int) -> Tensor:
-    """(B*T, 1, h, w) -> (B*T, 27, h, w) 3x3x3 neighbourhood (frames t-1, t, t+1), zero padded."""
-    n, _, h, w = x.shape
-    x5 = F.pad(x.view(n // frames, frames, 1, h, w), (0, 0, 0, 0, 0, 0, 1, 1))
-    return torch.cat([_neighbours_2d(x5[:, dt : dt + frames].reshape(n, 1, h, w)) for dt in range(3)], 1)
-
-
-class ConvexUpsampler(nn.Module):
-    """Mask head on the GRU hidden state + convex combination: (N, 1, h, w) -> (N, 1, f h, f w).
-
-    Args:
-        hidden_dim: channels of ``net``.
-        mask_hidden: width of the mask head.
-        factor: upsampling factor (4: from the working scale of the update block).
-        mode: ``convex2d`` (paper) or ``convex3d`` (released code).
+    x: (B, C, T, h, w) -> (B, C, taps, T, h, w).
     """
-
-    def __init__(self, hidden_dim: int, mask_hidden: int, factor: int = 4, mode: str = "convex2d") -> None:
-        super().__init__()
-        if mode not in UPSAMPLE_MODES:
-            raise ValueError(f"unknown upsample mode {mode!r}; expected one of {UPSAMPLE_MODES}")
-        self.factor, self.mode = factor, mode
-        self.neighbours = 9 if mode == "convex2d" else 27
-        self.mask = nn.Sequential(
-            nn.Conv2d(hidden_dim, mask_hidden, 3, padding=1),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(mask_hidden, factor * factor * self.neighbours, 1),
-        )
-
-    def forward(self, net: Tensor, disp: Tensor, frames: int) -> Tensor:
-        """net (B*T, hidden, h, w), disp (B*T, 1, h, w) -> (B*T, 1, f h, f w)."""
-        n, _, h, w = disp.shape
-        f, k = self.factor, self.neighbours
-        mask = 0.25 * self.mask(net)  # RAFT's 0.25: a softer initial softmax
-        mask = torch.softmax(mask.view(n, k, f, f, h, w), dim=1)
-        x = f * disp
-        nb = _neighbours_2d(x) if self.mode == "convex2d" else _neighbours_3d(x, frames)
-        up = (mask * nb.view(n, k, 1, 1, h, w)).sum(1)  # (N, f, f, h, w)
-        return up.permute(0, 3, 1, 4, 2).reshape(n, 1, h * f, w * f)
+    t, h, w = x.shape[2:]
+    p = F.pad(x, (1, 1, 1, 1, 1, 1) if temporal else (1, 1, 1, 1))
+    shifts = [(dt, dy, dx) for dt in (range(3) if temporal else (0,)) for dy in range(3) for dx in range(3)]
+    return torch.stack([p[:, :, dt:dt + t, dy:dy + h, dx:dx + w] for dt, dy, dx in shifts], dim=2)
 
 
-def resize_to(x: Tensor, size: tuple[int, int], scale_values: bool) -> Tensor:
-    """Bilinear resize of (N, 1, h, w) to ``size``; disparities are scaled by the width ratio."""
-    if tuple(x.shape[-2:]) == tuple(size):
-        return x
-    ratio = size[1] / x.shape[-1]
-    out = F.interpolate(x, size=size, mode="bilinear", align_corners=False)
-    return out * ratio if scale_values else out
+def _convex(flow: Tensor, mask: Tensor, factor: int, temporal: bool) -> Tensor:
+    b, c, t, h, w = flow.shape
+    taps = 27 if temporal else 9
+    if mask.shape != (b, taps * factor * factor, t, h, w):
+        raise ValueError(f"mask must be {(b, taps * factor * factor, t, h, w)}, got {tuple(mask.shape)}")
+    weights = torch.softmax(mask.view(b, 1, taps, factor, factor, t, h, w), dim=2)
+    nb = _neighbours(factor * flow, temporal).view(b, c, taps, 1, 1, t, h, w)
+    up = (weights * nb).sum(dim=2)  # (B, C, f, f, T, h, w)
+    return up.permute(0, 1, 4, 5, 2, 6, 3).reshape(b, c, t, factor * h, factor * w)
+
+
+def convex_upsample_2d(flow: Tensor, mask: Tensor, factor: int = 4) -> Tensor:
+    """flow (B, C, T, h, w), mask (B, 9 f², T, h, w) -> (B, C, T, f h, f w); values times f."""
+    return _convex(flow, mask, factor, temporal=False)
+
+
+def convex_upsample_3d(flow: Tensor, mask: Tensor, factor: int = 4) -> Tensor:
+    """flow (B, C, T, h, w), mask (B, 27 f², T, h, w) -> (B, C, T, f h, f w); values times f."""
+    return _convex(flow, mask, factor, temporal=True)
+
+
+def resize_flow(flow: Tensor, size: tuple[int, int]) -> Tensor:
+    """Bilinear (aligned corners) resize of (N, C, h, w) to ``size``, values times ``size[0] / h``."""
+    if tuple(flow.shape[-2:]) == tuple(size):
+        return flow
+    scale = size[0] / flow.shape[-2]
+    return scale * F.interpolate(flow, size=size, mode="bilinear", align_corners=True)

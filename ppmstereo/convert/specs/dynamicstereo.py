@@ -6,15 +6,19 @@ forward (eval mode, T = 6, all three scales) under a torch function mode that re
 parameter read: these 5 tensors, and no others, are never read.
 """
 
-from ppmstereo.convert.mapping import MappingSpec, Rule, Unused
-from ppmstereo.convert.specs._shared import TEMPORAL_QKV_UNUSED
+from ppmstereo.convert.mapping import MappingSpec, Rule, Unused  # noqa: F401
+from ppmstereo.convert.specs._shared import BACKBONE_RULES, TEMPORAL_QKV_UNUSED, _scale_rules
 
 UNUSED: tuple[Unused, ...] = TEMPORAL_QKV_UNUSED
 
-# TODO(lead): the released -> ours name map, most specific rules first, e.g.
-#   Rule(r"fnet\.(.*)", r"encoder.\1"),
-#   Rule(r"update_block(16|08|04)\.mask\.(\d)\.(weight|bias)", r"update.s\1.mask.\2.\3"),
-RULES: tuple[Rule, ...] = ()
+# DynamicStereo's update block: the plain motion encoder and the 2-D convex mask.
+RULES: tuple[Rule, ...] = (
+    *BACKBONE_RULES,
+    *_scale_rules(r"encoder\.convc1\.(weight|bias)", r"update_blocks.{i}.motion.corr_in.\1"),
+    *_scale_rules(r"encoder\.conv\.(weight|bias)", r"update_blocks.{i}.motion.fuse.\1"),
+    *_scale_rules(r"mask\.0\.(weight|bias)", r"update_blocks.{i}.mask.conv1.\1"),
+    *_scale_rules(r"mask\.2\.(weight|bias)", r"update_blocks.{i}.mask.conv2.\1"),
+)
 
 SPEC = MappingSpec(name="dynamicstereo", rules=RULES, unused=UNUSED)
 

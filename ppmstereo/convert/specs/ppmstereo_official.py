@@ -7,7 +7,7 @@ parameter read: these 17 tensors, and no others, are never read.
 """
 
 from ppmstereo.convert.mapping import MappingSpec, Rule, Unused
-from ppmstereo.convert.specs._shared import TEMPORAL_QKV_UNUSED
+from ppmstereo.convert.specs._shared import BACKBONE_RULES, TEMPORAL_QKV_UNUSED, _scale_rules
 
 _CONVNEXT_HEAD = (
     "ConvNeXt-V2 classification head: the release's ConvNeXtV2.forward returns the four stage "
@@ -34,12 +34,26 @@ UNUSED: tuple[Unused, ...] = (
     *TEMPORAL_QKV_UNUSED,
 )
 
-# TODO(lead): the released -> ours name map, most specific rules first, e.g.
-#   Rule(r"fnet\.conv1\.(weight|bias)", r"encoder.stem.conv.\1"),
-#   Rule(r"update_block(16|08|04)\.flow_head\.conv(\d)\.(weight|bias)", r"update.s\1.flow_head.\2.\3"),
-#   Rule(r"update_block(16|08|04)\.gru\.convz(\d)\.(weight|bias)", r"update.s\1.gru.zr\2.\3", part=0),
-#   Rule(r"update_block(16|08|04)\.gru\.convr(\d)\.(weight|bias)", r"update.s\1.gru.zr\2.\3", part=1),
-RULES: tuple[Rule, ...] = ()
+# PPMStereo adds the ConvNeXt-FPN context, the recurrent motion encoder with its correlation
+# mixer, the 3-D convex mask, the confidence head and the memory (to_qk, to_v, beta = alpha).
+RULES: tuple[Rule, ...] = (
+    *BACKBONE_RULES,
+    Rule(r"cnet\.convnext\.((?:downsample_layers|stages)\..*)", r"context_encoder.convnext.\1"),
+    Rule(r"cnet\.((?:upconv|decode)_\d+x?\.\d\.(?:weight|bias))", r"context_encoder.\1"),
+    Rule(r"att\.(\d)\.to_qk\.weight", r"memories.\1.to_qk.weight"),
+    *_scale_rules(r"encoder\.convc1\.conv_list\.(\d)\.(weight|bias)", r"update_blocks.{i}.motion.corr_in.depthwise.\1.\2"),
+    *_scale_rules(r"encoder\.convc1\.ffn1\.(\d)\.(weight|bias)", r"update_blocks.{i}.motion.corr_in.ffn_in.\1.\2"),
+    *_scale_rules(r"encoder\.convc1\.ffn2\.(\d)\.(weight|bias)", r"update_blocks.{i}.motion.corr_in.ffn_out.\1.\2"),
+    *_scale_rules(r"encoder\.convc1\.pw\.(weight|bias)", r"update_blocks.{i}.motion.corr_in.pointwise.\1"),
+    *_scale_rules(r"encoder\.final_conv\.(weight|bias)", r"update_blocks.{i}.motion.fuse.\1"),
+    Rule(r"update_block16\.encoder\.init_conv\.(\d)\.(weight|bias)", r"update_blocks.0.motion.state_init.\1.\2"),
+    *_scale_rules(r"uncertainty\.0\.(weight|bias)", r"update_blocks.{i}.conf_head.conv1.\1"),
+    *_scale_rules(r"uncertainty\.2\.(weight|bias)", r"update_blocks.{i}.conf_head.conv2.\1"),
+    *_scale_rules(r"mask_3d\.0\.(weight|bias)", r"update_blocks.{i}.mask.conv1.\1"),
+    *_scale_rules(r"mask_3d\.2\.(weight|bias)", r"update_blocks.{i}.mask.conv2.\1"),
+    *_scale_rules(r"aggregator\.beta", r"memories.{i}.alpha"),
+    *_scale_rules(r"aggregator\.to_v\.weight", r"memories.{i}.to_v.weight"),
+)
 
 SPEC = MappingSpec(name="ppmstereo_official", rules=RULES, unused=UNUSED)
 
