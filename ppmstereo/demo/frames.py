@@ -104,8 +104,8 @@ class ImageFolderReader(FrameReader):
 class VideoFileReader(FrameReader):
     """A video file through OpenCV; frames are decoded in order, skipped ones only grabbed.
 
-    The frame count is the container's; a stream that ends before it is an error naming the
-    file and the frame, never a silently shorter result.
+    The frame count is the container's (counted by demuxing when it reports none); a stream that
+    ends before it is an error naming the file and the frame, never a silently shorter result.
     """
 
     def __init__(self, path: PathLike) -> None:
@@ -120,6 +120,10 @@ class VideoFileReader(FrameReader):
             width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
             height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
             fps = float(cap.get(cv2.CAP_PROP_FPS))
+            if count < 1:  # some containers do not say: count by demuxing once
+                count = 0
+                while cap.grab():
+                    count += 1
         finally:
             cap.release()
         if count < 1 or width < 1 or height < 1:
