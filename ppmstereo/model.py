@@ -230,6 +230,7 @@ class PPMStereo(nn.Module):
             return x.unflatten(0, (b, t))
 
         keys = memory.prepare(as_video(inp)) if block.memory_input else None
+        static = block.static_context(inp, t)  # inp's share of the GRU gates, once per scale
         h, w = flow.shape[-2:]
         fine = resize_flow(flow, (4 * h, 4 * w))  # what a scale with no iterations (N = 1) hands on
         if motion_state is None and block.motion.state_init is not None:  # first scale: m from inp
@@ -246,13 +247,13 @@ class PPMStereo(nn.Module):
                 if block.memory_input:
                     agg, state = memory(as_video(f_cost), v, None if u is None else as_video(u), keys, state)
                     f_agg = agg.flatten(0, 1)
-            net, mask, delta = block(net, inp, f_cost, f_agg, t)
+            net, hidden, delta = block(net, inp, f_cost, f_agg, t, static)
             flow = flow + delta
             last = n == steps - 1
             if not (self.training or last):
                 continue
             # The last iteration's x4 flow is also what the release hands to the next scale.
-            fine = self._convex_up(block, flow, mask, t)
+            fine = self._convex_up(block, flow, block.mask(hidden), t)
             if not (self.training or emits):
                 continue
             disp = -resize_flow(fine, full_size)[:, :1]

@@ -133,3 +133,16 @@ def test_update_attention_mixes_frames_and_pixels():
     x2[:, :, 0, 0, 0] += torch.randn(8)  # not a constant: LayerNorm would remove that
     d = (att(x2) - y).abs().amax(dim=1)[0]  # (T, h, w)
     assert d[1, 0, 0] > 0 and d[0, 1, 1] > 0  # other frames (time) and other pixels (space)
+
+
+def test_gru_static_share_equals_the_full_input():
+    """Precomputing the gates' share of a static leading input part changes nothing."""
+    torch.manual_seed(0)
+    for horizontal in ((3,), (5, 3)):
+        gru = SeparableConvGRU3D(4, 6, horizontal=horizontal, vertical=3, temporal=3)
+        h, x = torch.randn(1, 4, 3, 5, 6), torch.randn(1, 6, 3, 5, 6)
+        full = gru(h, x)
+        split = gru(h, x[:, 2:], gru.static_share(x[:, :2]), static_channels=2)
+        torch.testing.assert_close(split, full, rtol=1e-5, atol=1e-6)
+        with pytest.raises(ValueError, match="GRU expects"):
+            gru(h, x[:, 2:])

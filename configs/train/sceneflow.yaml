@@ -1,6 +1,8 @@
 # The paper's SceneFlow recipe (PPMStereo §4.1, following DynamicStereo): paper model,
 # 320x512 crops, 5-frame clips, N = 10 training iterations, AdamW lr 3e-4, one-cycle schedule,
-# 180k steps, bf16 autocast.
+# 180k steps, bf16 autocast. The paper model's frozen ConvNeXt-V2-Tiny context needs local
+# pretrained weights: add model.context.weights=/path/to/convnextv2_tiny_22k_384_ema.pt
+# (nothing is downloaded; training refuses to start without them).
 #
 # Batch size is per process. The recipe's global batch is 8 = 8 GPUs x train.batch_size 1;
 # on fewer GPUs raise train.batch_size to keep the global batch (e.g. 4 GPUs x 2).

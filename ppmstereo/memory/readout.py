@@ -21,6 +21,7 @@ from torch import Tensor, nn
 from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selection, check_video
 from .pick import add_counts
 from .play import play_weights
+from .stats import ReadoutStats, attention_probe, readout_share
 
 
 def attend(
@@ -57,9 +58,10 @@ def attend(
     mask = None
     if valid is not None and not bool(valid.all()):
         mask = valid.repeat_interleave(s, dim=1)[:, None, None, :]  # (N, 1, 1, K*S)
-    out = F.scaled_dot_product_attention(
-        q[:, None], keys[:, None], vals[:, None], attn_mask=mask, scale=scale
-    )[:, 0]
+    # Contiguous rows: the fused (flash) CPU/GPU kernels need a unit stride on the last axis;
+    # otherwise SDPA falls back to the math path, which materialises the L x K*S matrix.
+    q, keys, vals = (x.contiguous()[:, None] for x in (q, keys, vals))
+    out = F.scaled_dot_product_attention(q, keys, vals, attn_mask=mask, scale=scale)[:, 0]
     if not with_mass:
         return out, None
     return out[..., :c], out[..., c:].mean(dim=1)
@@ -161,9 +163,10 @@ class AttentionMemory(_ProjectedValues):
         return MemoryKeys(q=q, k=k)
 
     def init_state(
-        self, batch: int, frames: int, device: torch.device, trace: bool = False
+        self, batch: int, frames: int, device: torch.device, trace: bool = False,
+        stats: bool = False, stats_queries: int = 256,
     ) -> MemoryState:
-        state = super().init_state(batch, frames, device, trace)
+        state = super().init_state(batch, frames, device, trace, stats, stats_queries)
         state.extra = self.selector.init_extra(batch, frames, device)
         return state
 
@@ -192,6 +195,16 @@ class AttentionMemory(_ProjectedValues):
         Returns:
             (B, T, C, h, w) attention output, and (B, T, K) mass per slot if the selector needs it.
         """
+        return self._attend(v, self.play(v, keys, selection))
+
+    def play(
+        self, v: Tensor, keys: MemoryKeys, selection: Selection
+    ) -> tuple[Tensor, Tensor, Tensor, Optional[Tensor]]:
+        """The attention inputs after play: q_t + P_t, k'_m = S̄ k_m + P_m and the picked values.
+
+        Returns:
+            q (B*T, h*w, D), k (B*T, K, h*w, D), v (B*T, K, h*w, C), valid (B*T, K) or None.
+        """
         b, t, c, h, w = v.shape
         d = self.qk_dim
         idx = selection.indices
@@ -217,11 +230,19 @@ class AttentionMemory(_ProjectedValues):
         kf = k_sel.reshape(b * t, kk, h * w, d)
         vf = v_sel.reshape(b * t, kk, h * w, c)
         valid = None if selection.valid is None else selection.valid.reshape(b * t, kk)
+        return qf, kf, vf, valid
+
+    def _attend(
+        self, v: Tensor, played: tuple[Tensor, Tensor, Tensor, Optional[Tensor]]
+    ) -> tuple[Tensor, Optional[Tensor]]:
+        """softmax(q k'^T / sqrt(D)) v' of :meth:`play`'s output, back to (B, T, C, h, w)."""
+        b, t, c, h, w = v.shape
+        qf, kf, vf, valid = played
         out, mass = attend(
             qf, kf, vf, valid=valid, scale=self.softmax_scale, with_mass=self.selector.needs_mass
         )
         out = out.reshape(b, t, h, w, c).permute(0, 1, 4, 2, 3)
-        return out, (None if mass is None else mass.reshape(b, t, kk))
+        return out, (None if mass is None else mass.reshape(b, t, kf.shape[1]))
 
     def forward(
         self,
@@ -244,14 +265,34 @@ class AttentionMemory(_ProjectedValues):
         # Indices are discrete; the picked scores keep their gradient (play weights depend on
         # them, as in the release, so the confidence head also learns through the read-out).
         selection = self.selector.select(keys, confidence, state, training=self.training)
-        out, mass = self.readout(v, keys, selection)
+        played = self.play(v, keys, selection)
+        out, mass = self._attend(v, played)
         f_agg = f_cost + self.alpha.to(f_cost.dtype) * out.to(f_cost.dtype)
         counts = add_counts(state.counts, selection.indices, selection.valid)
         extra = self.selector.observe(selection, None if mass is None else mass.detach(), state.extra)
-        trace = state.trace
-        if trace is not None:
-            picked = selection.indices
-            if selection.valid is not None:
-                picked = picked.masked_fill(~selection.valid, -1)
-            trace = [*trace, picked.detach()]
-        return f_agg, MemoryState(counts=counts, iteration=state.iteration + 1, extra=extra, trace=trace)
+        picked = selection.indices
+        if selection.valid is not None:
+            picked = picked.masked_fill(~selection.valid, -1)
+        trace = state.trace if state.trace is None else [*state.trace, picked.detach()]
+        stats = state.stats
+        if stats is not None:  # diagnostics (issue 9): only when the caller's state asks for them
+            stats = [*stats, self._stats(played, out, f_cost, picked, state.stats_queries)]
+        return f_agg, replace(
+            state, counts=counts, iteration=state.iteration + 1, extra=extra, trace=trace, stats=stats
+        )
+
+    @torch.no_grad()
+    def _stats(self, played: tuple[Tensor, Tensor, Tensor, Optional[Tensor]], out: Tensor, f_cost: Tensor,
+               picked: Tensor, queries: int) -> ReadoutStats:
+        """:class:`ReadoutStats` of one read-out (exact rows for ``queries`` probed positions)."""
+        b, t, kk = picked.shape
+        qf, kf, _, valid = played
+        entropy, logit_std, mass = attention_probe(qf, kf, valid=valid, scale=self.softmax_scale, queries=queries)
+        return ReadoutStats(
+            alpha=self.alpha.detach().float().reshape(()).clone(),
+            entropy=entropy.reshape(b, t),
+            logit_std=logit_std.reshape(b, t),
+            share=readout_share(self.alpha, out, f_cost),
+            picked=picked.detach(),
+            mass=mass.reshape(b, t, kk),
+        )

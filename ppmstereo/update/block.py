@@ -6,7 +6,7 @@ One refinement iteration, in the release's order (``forward_update_block``):
     v = to_v(F_cost); u = conf([net, v])            # memory values, confidence (PPMStereo)
     F_agg = PPM(F_cost, v, u)                        # the memory read-out (model / memory/)
     x = [inp, F_cost(, F_agg)]; x = attn(x) at 1/16
-    net = GRU(net, x); Δflow = flow_head(net); mask = convex_mask(net)
+    net = GRU(net, x); Δflow = flow_head(net); mask = convex_mask(net) (only where it is upsampled)
 
 The memory lives in ``ppmstereo.memory``; this block only holds the per-scale convolutions.
 """
@@ -68,22 +68,33 @@ class UpdateBlock(nn.Module):
         self.attention = attention
         self.memory_input = memory_input
 
+    def static_context(self, inp: Tensor, frames: int) -> Optional[list]:
+        """The GRU gates' share of ``inp``, computed once per scale (None when the GRU input is
+        transformed by attention first, so that ``inp`` is not a separable part of it)."""
+        if self.attention is not None:
+            return None
+        return self.gru.static_share(to_video(inp, frames))
+
     def forward(
-        self, net: Tensor, inp: Tensor, f_cost: Tensor, f_agg: Optional[Tensor], frames: int
+        self, net: Tensor, inp: Tensor, f_cost: Tensor, f_agg: Optional[Tensor], frames: int,
+        static: Optional[list] = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """GRU step and heads.
+        """GRU step and flow head; the convex mask is left to the caller (``self.mask(h)``), which
+        needs it only for the iterations it upsamples.
 
         Args:
             net: (B*T, hidden, h, w) hidden state; inp: (B*T, context, h, w);
             f_cost: (B*T, C, h, w); f_agg: (B*T, C, h, w) (when ``memory_input``) or None.
+            static: :meth:`static_context` of this scale's ``inp``, or None.
         Returns:
-            net (B*T, hidden, h, w), mask (B, taps f², T, h, w), Δflow (B*T, 2, h, w).
+            net (B*T, hidden, h, w), the same hidden state as a video (B, hidden, T, h, w) for
+            ``self.mask``, and Δflow (B*T, 2, h, w).
         """
-        parts = [inp, f_cost] + ([f_agg] if self.memory_input else [])
+        parts = ([] if static is not None else [inp]) + [f_cost] + ([f_agg] if self.memory_input else [])
         if any(p is None for p in parts):
             raise ValueError("this update block reads F_agg (memory_input=True) but got None")
         x = to_video(torch.cat(parts, dim=1), frames)
         if self.attention is not None:
             x = self.attention(x)
-        h = self.gru(to_video(net, frames), x)
-        return from_video(h), self.mask(h), from_video(self.flow_head(h))
+        h = self.gru(to_video(net, frames), x, static, inp.shape[1] if static is not None else 0)
+        return from_video(h), h, from_video(self.flow_head(h))

@@ -12,9 +12,10 @@ DynamicStereo uses single convs everywhere: ``horizontal=(5,)``.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 AXES = ("horizontal", "vertical", "temporal")
@@ -25,8 +26,20 @@ def _conv(axis: str, in_channels: int, out_channels: int, kernel: int) -> nn.Con
     return nn.Conv3d(in_channels, out_channels, size, padding=tuple(s // 2 for s in size))
 
 
+def _part(conv: nn.Conv3d, start: int, stop: int, x: Tensor, bias: bool) -> Tensor:
+    """The share of ``conv`` computed from input channels [start, stop) only: conv_{part}(x)."""
+    w = conv.weight[:, start:stop]
+    return F.conv3d(x, w, conv.bias if bias else None, padding=conv.padding)
+
+
 class AxisGRU(nn.Module):
     """One ConvGRU update along one axis.
+
+    The first conv of each gate is linear in ``[h, x]``, so it is computed as
+    ``conv_h(h) + conv_x(x)``: no concatenated copy, and the share of a *static* leading part of
+    x (the context ``inp``, unchanged over the iterations of a scale) can be computed once per
+    scale (:meth:`static_share`) and reused. Parameters keep the released layout (one conv over
+    ``[h, x]`` per gate).
 
     Args:
         axis: one of ``AXES``.
@@ -51,13 +64,38 @@ class AxisGRU(nn.Module):
         self.z = gate()
         self.r = gate()
         self.q = _conv(axis, c, hidden_dim, kernels[-1])
+        self.hidden_dim = hidden_dim
 
-    def forward(self, h: Tensor, x: Tensor) -> Tensor:
-        """h (B, hidden, T, h, w), x (B, input, T, h, w) -> new h."""
-        hx = torch.cat([h, x], dim=1)
-        z = torch.sigmoid(self.z(hx))
-        r = torch.sigmoid(self.r(hx))
-        q = torch.tanh(self.q(torch.cat([r * h, x], dim=1)))
+    def _first(self, gate: nn.Module) -> nn.Conv3d:
+        return gate[0] if isinstance(gate, nn.Sequential) else gate
+
+    def static_share(self, s: Tensor) -> list[Tensor]:
+        """The z, r, q first-conv shares (biases included) of the leading input channels ``s``.
+
+        s: (B, C_s, T, h, w), the first C_s channels of every later x.
+        """
+        hd, cs = self.hidden_dim, s.shape[1]
+        return [_part(self._first(g), hd, hd + cs, s, bias=True) for g in (self.z, self.r, self.q)]
+
+    def _gate(self, gate: nn.Module, h: Tensor, x: Tensor, share: Optional[Tensor]) -> Tensor:
+        conv = self._first(gate)
+        start = conv.in_channels - x.shape[1]  # x holds the last input channels
+        y = _part(conv, 0, self.hidden_dim, h, bias=share is None) + _part(conv, start, conv.in_channels, x, bias=False)
+        if share is not None:
+            y = y + share
+        if isinstance(gate, nn.Sequential):
+            y = gate[2](gate[1](y))
+        return y
+
+    def forward(self, h: Tensor, x: Tensor, static: Optional[list[Tensor]] = None) -> Tensor:
+        """h (B, hidden, T, h, w), x (B, input, T, h, w) -> new h.
+
+        With ``static`` (from :meth:`static_share`), x holds only the channels after the static ones.
+        """
+        zs, rs, qs = static if static is not None else (None, None, None)
+        z = torch.sigmoid(self._gate(self.z, h, x, zs))
+        r = torch.sigmoid(self._gate(self.r, h, x, rs))
+        q = torch.tanh(self._gate(self.q, r * h, x, qs))
         return (1 - z) * h + z * q
 
 
@@ -79,13 +117,23 @@ class SeparableConvGRU3D(nn.Module):
         self.temporal = AxisGRU("temporal", hidden_dim, input_dim, (temporal,))
         self.hidden_dim, self.input_dim = hidden_dim, input_dim
 
-    def forward(self, h: Tensor, x: Tensor) -> Tensor:
-        """h (B, hidden_dim, T, h, w), x (B, input_dim, T, h, w) -> (B, hidden_dim, T, h, w)."""
-        if h.shape[1] != self.hidden_dim or x.shape[1] != self.input_dim or h.shape[2:] != x.shape[2:]:
+    def static_share(self, s: Tensor) -> list[list[Tensor]]:
+        """Per-axis gate shares of a static leading part ``s`` (B, C_s, T, h, w) of the input."""
+        return [step.static_share(s) for step in (self.horizontal, self.vertical, self.temporal)]
+
+    def forward(self, h: Tensor, x: Tensor, static: Optional[list[list[Tensor]]] = None,
+                static_channels: int = 0) -> Tensor:
+        """h (B, hidden_dim, T, h, w), x (B, input_dim - static_channels, T, h, w) -> new h.
+
+        ``static``: :meth:`static_share` of the first ``static_channels`` input channels, which x
+        then omits. The result equals the GRU on the full input (up to float summation order).
+        """
+        if (h.shape[1] != self.hidden_dim or x.shape[1] + static_channels != self.input_dim
+                or h.shape[2:] != x.shape[2:]):
             raise ValueError(
-                f"GRU expects h (B, {self.hidden_dim}, T, h, w) and x (B, {self.input_dim}, T, h, w), "
-                f"got {tuple(h.shape)} and {tuple(x.shape)}"
+                f"GRU expects h (B, {self.hidden_dim}, T, h, w) and x "
+                f"(B, {self.input_dim - static_channels}, T, h, w), got {tuple(h.shape)} and {tuple(x.shape)}"
             )
-        for step in (self.horizontal, self.vertical, self.temporal):
-            h = step(h, x)
+        for i, step in enumerate((self.horizontal, self.vertical, self.temporal)):
+            h = step(h, x, None if static is None else static[i])
         return h
