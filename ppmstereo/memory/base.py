@@ -56,12 +56,19 @@ class MemoryState:
         extra: policy-specific tensors (e.g. usage statistics for ``xmem`` / ``rmem``).
         trace: when tracing is on, one (B, T, K) LongTensor of picked frame indices per read-out
             (-1 marks an empty slot, e.g. a bank that is not full yet).
+        stats: when diagnostics are on, one :class:`ppmstereo.memory.stats.ReadoutStats` per
+            read-out (alpha, attention entropy, read-out share, picks and attention mass); None =
+            off, nothing is computed. Policies without a read-out (``none``) add nothing.
+        stats_queries: query positions per frame whose attention rows the diagnostics compute
+            exactly (an evenly spaced subsample).
     """
 
     counts: Tensor
     iteration: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
     trace: Optional[list[Tensor]] = None
+    stats: Optional[list[Any]] = None
+    stats_queries: int = 256
 
 
 @dataclass
@@ -128,10 +135,15 @@ class MemoryReadout(nn.Module):
         raise NotImplementedError
 
     def init_state(
-        self, batch: int, frames: int, device: torch.device, trace: bool = False
+        self, batch: int, frames: int, device: torch.device, trace: bool = False,
+        stats: bool = False, stats_queries: int = 256,
     ) -> MemoryState:
+        """A fresh state; ``trace`` records the picks, ``stats`` the read-out diagnostics."""
         counts = torch.zeros(batch, frames, frames, device=device)
-        return MemoryState(counts=counts, trace=[] if trace else None)
+        return MemoryState(
+            counts=counts, trace=[] if trace else None, stats=[] if stats else None,
+            stats_queries=stats_queries,
+        )
 
     def forward(
         self,
