@@ -146,3 +146,15 @@ def test_gru_static_share_equals_the_full_input():
         torch.testing.assert_close(split, full, rtol=1e-5, atol=1e-6)
         with pytest.raises(ValueError, match="GRU expects"):
             gru(h, x[:, 2:])
+
+
+@pytest.mark.parametrize("kernel", [(1, 1, 5), (1, 5, 1), (5, 1, 1), (3, 3, 3), (1, 1, 1), (3, 1, 3)])
+def test_conv3d_through_2d_convs_equals_conv3d(kernel):
+    from ppmstereo.update.conv3d import conv3d
+
+    torch.manual_seed(0)
+    x = torch.randn(2, 4, 3, 5, 6)
+    w, b = torch.randn(7, 4, *kernel), torch.randn(7)
+    pad = tuple(k // 2 for k in kernel)
+    torch.testing.assert_close(conv3d(x, w, b, pad), F.conv3d(x, w, b, padding=pad), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(conv3d(x, w, None, pad), F.conv3d(x, w, None, padding=pad), rtol=1e-5, atol=1e-5)

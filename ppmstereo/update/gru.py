@@ -15,21 +15,22 @@ from __future__ import annotations
 from typing import Optional, Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
+
+from ppmstereo.update.conv3d import Conv3d, conv3d
 
 AXES = ("horizontal", "vertical", "temporal")
 
 
-def _conv(axis: str, in_channels: int, out_channels: int, kernel: int) -> nn.Conv3d:
+def _conv(axis: str, in_channels: int, out_channels: int, kernel: int) -> Conv3d:
     size = {"horizontal": (1, 1, kernel), "vertical": (1, kernel, 1), "temporal": (kernel, 1, 1)}[axis]
-    return nn.Conv3d(in_channels, out_channels, size, padding=tuple(s // 2 for s in size))
+    return Conv3d(in_channels, out_channels, size, padding=tuple(s // 2 for s in size))
 
 
-def _part(conv: nn.Conv3d, start: int, stop: int, x: Tensor, bias: bool) -> Tensor:
+def _part(conv: Conv3d, start: int, stop: int, x: Tensor, bias: bool) -> Tensor:
     """The share of ``conv`` computed from input channels [start, stop) only: conv_{part}(x)."""
     w = conv.weight[:, start:stop]
-    return F.conv3d(x, w, conv.bias if bias else None, padding=conv.padding)
+    return conv3d(x, w, conv.bias if bias else None, conv.padding)
 
 
 class AxisGRU(nn.Module):
@@ -66,7 +67,7 @@ class AxisGRU(nn.Module):
         self.q = _conv(axis, c, hidden_dim, kernels[-1])
         self.hidden_dim = hidden_dim
 
-    def _first(self, gate: nn.Module) -> nn.Conv3d:
+    def _first(self, gate: nn.Module) -> Conv3d:
         return gate[0] if isinstance(gate, nn.Sequential) else gate
 
     def static_share(self, s: Tensor) -> list[Tensor]:

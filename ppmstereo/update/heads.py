@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from ppmstereo.update.conv3d import Conv3d
+
 MASK_KINDS = ("convex2d", "convex3d")
 
 
@@ -16,8 +18,8 @@ class FlowHead3D(nn.Module):
 
     def __init__(self, hidden_dim: int, mid_channels: int = 256) -> None:
         super().__init__()
-        self.conv1 = nn.Conv3d(hidden_dim, mid_channels, 3, padding=1)
-        self.conv2 = nn.Conv3d(mid_channels, 2, 3, padding=1)
+        self.conv1 = Conv3d(hidden_dim, mid_channels, 3, padding=1)
+        self.conv2 = Conv3d(mid_channels, 2, 3, padding=1)
         self.relu = nn.ReLU(inplace=True)
 
     def forward(self, net: Tensor) -> Tensor:
@@ -38,7 +40,7 @@ class ConvexMask(nn.Module):
             raise ValueError(f"upsample must be one of {MASK_KINDS}, got {kind!r}")
         self.kind, self.factor = kind, factor
         self.taps = 9 if kind == "convex2d" else 27
-        conv = nn.Conv2d if kind == "convex2d" else nn.Conv3d
+        conv = nn.Conv2d if kind == "convex2d" else Conv3d
         self.conv1 = conv(hidden_dim, mid_channels, 3, padding=1)
         self.conv2 = conv(mid_channels, self.taps * factor * factor, 1)
         self.relu = nn.ReLU(inplace=True)
