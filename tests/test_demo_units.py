@@ -193,3 +193,23 @@ def test_synthetic_only_detection_from_the_stored_config():
     # converted released weights keep the preset's default data section, but were not trained on it
     converted = WeightsOrigin(("synthetic",), {"arch": "ppmstereo_official", "file": "ppmstereo.pth"})
     assert not converted.synthetic_only and "converted" in converted.describe()
+
+
+def test_south_kensington_sequence_layout(tmp_path):
+    from ppmstereo.demo.frames import south_kensington_readers
+
+    seq = tmp_path / "indoor" / "seq1"
+    for view in ("left", "right"):
+        _write_folder(seq / "images" / view, [np.full((8, 12, 3), 7, np.uint8)] * 3)
+    left, right = south_kensington_readers(seq)
+    assert left.num_frames == right.num_frames == 3 and left.size == (8, 12)
+    with pytest.raises(DemoError, match=r"not a South Kensington sequence.*indoor/seq1"):
+        south_kensington_readers(tmp_path)  # the dataset root, not one sequence: names the sequences
+
+
+def test_missing_checkpoint_says_what_to_do(tmp_path, monkeypatch):
+    from ppmstereo.demo.app import run
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(DemoError, match=r"no checkpoint under runs/\*/checkpoints/last.pt; train one"):
+        run(["--no-progress"])
