@@ -22,6 +22,15 @@ ROOT = Path(__file__).resolve().parents[1]
 T, H, W = 9, 24, 40
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """These clips are tiny: one thread is as fast, and a busy shared CPU does not slow it down."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     cfg = load_config(str(ROOT / "configs/model/ppmstereo_tiny.yaml"))
