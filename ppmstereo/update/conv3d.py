@@ -3,15 +3,18 @@
 The released networks use ``nn.Conv3d`` with kernels (1, 1, k), (1, k, 1), (k, 1, 1) and
 (3, 3, 3) on ``(B, C, T, h, w)`` videos. On CPU, PyTorch runs every 3-D convolution on an im2col
 path (``slow_conv3d``), while 2-D convolutions take oneDNN. Two of the shapes are 2-D convolutions
-of a view of the same memory, with the same weights and zero padding:
+of a view of the same memory, with the same weights and zero padding, and the others one 2-D
+convolution over all frames:
 
 * (1, 1, k): the (T h) rows as one height axis, kernel (1, k);
-* (k, 1, 1): the (h w) pixels as one width axis, kernel (k, 1).
+* (k, 1, 1): the (h w) pixels as one width axis, kernel (k, 1);
+* (kt, kh, kw), e.g. the 3x3x3 heads: the frames as a batch, the kt temporal slices of the kernel
+  as extra output channels, then a shifted sum over time.
 
-Measured on this project's 2-core CPU (forward + backward, one thread), the (k, 1, 1) case is
-several times faster this way and (1, 1, k) somewhat faster; the (1, k, 1) and (3, 3, 3) cases were
-not faster through reshapes and copies, so they stay ``F.conv3d``. Results equal ``F.conv3d`` up to
-float summation order (tests/test_update.py).
+Measured on this project's 2-core CPU (one thread), the 3x3x3 flow head's 48 -> 2 conv of the tiny
+preset took 21 ms as ``F.conv3d`` and 1 ms this way, its 128 -> 256 mask conv at the released
+size 1030 ms and 788 ms. Results equal ``F.conv3d`` up to float summation order
+(tests/test_update.py).
 """
 
 from __future__ import annotations
@@ -34,12 +37,34 @@ def conv3d(x: Tensor, weight: Tensor, bias: Optional[Tensor], padding: tuple[int
         return F.conv3d(x, weight, bias, padding=padding)  # not a 'same' conv: no shortcut
     x = x.contiguous()
     if kt == 1 and kh == 1:
-        y = F.conv2d(x.view(b, c, t * h, w), weight[:, :, 0], bias, padding=(0, kw // 2))
+        y = F.conv2d(x.view(b, c, t * h, w), weight[:, :, 0].contiguous(), bias, padding=(0, kw // 2))
         return y.view(b, -1, t, h, w)
     if kh == 1 and kw == 1:
-        y = F.conv2d(x.view(b, c, t, h * w), weight[..., 0], bias, padding=(kt // 2, 0))
+        y = F.conv2d(x.view(b, c, t, h * w), weight[..., 0].contiguous(), bias, padding=(kt // 2, 0))
         return y.view(b, -1, t, h, w)
-    return F.conv3d(x, weight, bias, padding=padding)
+    return _conv3d_by_frames(x, weight, bias)
+
+
+def _conv3d_by_frames(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
+    """General (kt, kh, kw): y_t = Σ_dt conv2d(x_{t + dt - kt//2}, W[:, :, dt]), zero outside.
+
+    One 2-D convolution over all frames, with the kt temporal slices of the kernel as extra
+    output channels, then a shifted sum over time.
+    """
+    b, c, t, h, w = x.shape
+    c_out, _, kt, kh, kw = weight.shape
+    frames = x.transpose(1, 2).reshape(b * t, c, h, w)
+    w2 = weight.permute(2, 0, 1, 3, 4).reshape(kt * c_out, c, kh, kw)
+    taps = F.conv2d(frames, w2, padding=(kh // 2, kw // 2)).view(b, t, kt, c_out, h, w)
+    p = kt // 2
+    if p:
+        taps = F.pad(taps, (0, 0, 0, 0, 0, 0, 0, 0, p, p))  # zero frames before and after
+    y = taps[:, 0:t, 0]
+    for dt in range(1, kt):
+        y = y + taps[:, dt:dt + t, dt]
+    if bias is not None:
+        y = y + bias.view(1, 1, -1, 1, 1)
+    return y.transpose(1, 2)
 
 
 class Conv3d(nn.Conv3d):
