@@ -9,8 +9,8 @@ model:
   test_iters: 8
   encoder:
     feature_dim: 64
-    stem_channels: 32
-    stage_channels: [32, 48, 64]
+    stem_channels: 24
+    stage_channels: [24, 32, 64]
     sst_depth: 1
     sst_heads: 4
   context:
@@ -21,11 +21,11 @@ model:
     corr_dims: [48, 32]
     flow_dims: [16, 16]
     motion_state_dim: 16
-    gru_horizontal: [7, 3]
+    gru_horizontal: [5, 3]
     gru_kernel_v: 3
     gru_kernel_t: 3
-    head_hidden: 48
-    mask_hidden: 64
+    head_hidden: 32
+    mask_hidden: 32
     attention_heads: 4
     conf_hidden: 32
   memory:
