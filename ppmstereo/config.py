@@ -98,6 +98,11 @@ class MemoryConfig:
     pe: str = "learned"  # learned (interpolated) | sinusoid (released code)
     pe_frames: int = 5  # learned PE size = training clip length
     softmax_scale: str = "sqrt"  # sqrt (1/sqrt(D)) | official (c^-1/2 log_12000(2c))
+    # Initialisation (neither paper nor release specifies one; ours, issue 9). Weights loaded from
+    # a checkpoint replace it, so it never changes a converted released network.
+    qk_init: str = "default"  # default (PyTorch conv init, q and k independent) | tied (k rows = q rows)
+    qk_init_gain: float = 1.0  # factor on the initial to_qk weights (logits scale with its square)
+    pe_init_std: float = 0.02  # std of the learned temporal PE table at init
     seed: int = 0  # for policy=random
     usage_ema: float = 0.8  # rmem relevance smoothing
     ucb_c: float = 1.5  # rmem exploration constant
@@ -163,6 +168,7 @@ class SyntheticConfig:
     width: int = 128
     seed: int = 0
     clean: bool = False
+    degraded_prob: float = 0.2  # per frame: defocus + strong noise, flagged in sample["degraded"]
 
 
 @dataclass
@@ -244,7 +250,7 @@ class TrainConfig:
     ddp_backend: str = "auto"  # auto (nccl on GPU, gloo on CPU) | nccl | gloo
     device: str = "auto"  # auto | cpu | cuda
     find_unused_parameters: bool = False  # DDP: needed only if some parameters get no gradient
-    deterministic: bool = False  # torch.use_deterministic_algorithms (CPU is exact without it)
+    deterministic: bool = False  # deterministic kernels on CUDA as well (CPU training always uses them)
 
 
 @dataclass
@@ -264,6 +270,7 @@ class EvalConfig:
     baselines: bool = True  # method=model: also run sgbm, sgbm_plain for the comparison table
     inference: str = "windowed"  # windowed (DESIGN.md §5) | streaming (carry memory across windows)
     save_predictions: bool = False  # write predictions/<sequence>.npy (always for data without GT)
+    memory_stats: bool = True  # windowed: record alpha, attention entropy, share, picks (result_eval.json)
 
 
 @dataclass

@@ -11,6 +11,8 @@ model:
     weights: mean            # play weights S / mean(S) over the picked frames (per query)
     pe: sinusoid             # fixed sinusoid over t / (T - 1) (T = 1 guarded)
     softmax_scale: official  # constant c^-1/2 * log_12000(2c)
+    qk_init: default         # PyTorch's conv init as released (our init options are not inherited)
+    qk_init_gain: 1.0
 loss:
   gamma_mode: official       # gamma' = 0.9^(15/(N-1))
   conf_target: official      # exp(-0.9|e|/7) + 0.01, not detached

@@ -28,7 +28,7 @@ from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selecti
 from .play import WEIGHT_MODES, LearnedTemporalPE, SinusoidTemporalPE
 from .policies import FullSelector, PPMSelector, RandomSelector
 from .qam import REDUNDANCIES, SIMILARITIES, official_softmax_scale
-from .readout import AttentionMemory, NoMemory, attend
+from .readout import QK_INITS, AttentionMemory, NoMemory, attend, init_qk
 
 POLICIES = ("none", "full", "memflow", "latest", "random", "xmem", "rmem", "ppm")
 PE_KINDS = ("learned", "sinusoid")
@@ -88,7 +88,8 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
     pe = None
     if cfg.play and cfg.use_pe:
         kind = _choice("pe", cfg.pe, PE_KINDS)
-        pe = LearnedTemporalPE(cfg.pe_frames, cfg.qk_dim) if kind == "learned" else SinusoidTemporalPE(cfg.qk_dim)
+        pe = (LearnedTemporalPE(cfg.pe_frames, cfg.qk_dim, cfg.pe_init_std) if kind == "learned"
+              else SinusoidTemporalPE(cfg.qk_dim))
     weight_mode = None
     if cfg.play and cfg.use_weights:
         weight_mode = _choice("weights", cfg.weights, WEIGHT_MODES)
@@ -102,6 +103,8 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
         pe=pe,
         weight_mode=weight_mode,
         softmax_scale=scale,
+        qk_init=_choice("qk_init", cfg.qk_init, QK_INITS),
+        qk_init_gain=cfg.qk_init_gain,
     )
 
 
@@ -126,5 +129,6 @@ __all__ = [
     "XMemSelector",
     "attend",
     "build_memory",
+    "init_qk",
     "build_selector",
 ]

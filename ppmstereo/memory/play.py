@@ -59,15 +59,18 @@ def play_weights(scores: Tensor, valid: Optional[Tensor] = None, mode: str = "su
 class LearnedTemporalPE(nn.Module):
     """Learned temporal PE table ``(frames, dim)`` linearly interpolated to any clip length."""
 
-    def __init__(self, frames: int, dim: int) -> None:
+    def __init__(self, frames: int, dim: int, init_std: float = 0.02) -> None:
         super().__init__()
         if frames < 1:
             raise ValueError(f"pe_frames must be >= 1, got {frames}")
+        if init_std < 0:
+            raise ValueError(f"pe_init_std must be >= 0, got {init_std}")
         self.frames = frames
         self.dim = dim
         # Small random init so frames are distinguishable before training (a zero table would
-        # still get a gradient, but starts as "no position").
-        self.table = nn.Parameter(torch.randn(frames, dim) * 0.02)
+        # still get a gradient, but starts as "no position"). Neither paper nor release gives
+        # one; ``memory.pe_init_std`` sets it.
+        self.table = nn.Parameter(torch.randn(frames, dim) * init_std)
 
     def forward(self, frames: int) -> Tensor:
         """(frames, dim) encoding; endpoints of the table map to the first and last frame."""

@@ -67,6 +67,26 @@ def attend(
     return out[..., :c], out[..., c:].mean(dim=1)
 
 
+QK_INITS = ("default", "tied")
+
+
+@torch.no_grad()
+def init_qk(weight: Tensor, mode: str = "default", gain: float = 1.0) -> Tensor:
+    """Initialise the (2D, C, 1, 1) ``to_qk`` weight in place (rows [:D] = q, [D:] = k).
+
+    ``default`` keeps the conv's own init (independent q and k); ``tied`` copies the q rows onto
+    the k rows. Both are then multiplied by ``gain``. Returns ``weight``.
+    """
+    if mode not in QK_INITS:
+        raise ValueError(f"qk_init must be one of {QK_INITS}, got {mode!r}")
+    if mode == "tied":
+        d = weight.shape[0] // 2
+        weight[d:] = weight[:d]
+    if gain != 1.0:
+        weight.mul_(gain)
+    return weight
+
+
 def gather_frames(x: Tensor, indices: Tensor) -> Tensor:
     """x[b, indices[b, t, j]] for every (b, t, j). (B, T, ...) , (B, T, K) -> (B, T, K, ...)."""
     b = torch.arange(x.shape[0], device=x.device)[:, None, None]
@@ -128,6 +148,14 @@ class AttentionMemory(_ProjectedValues):
         weight_mode: ``sum`` | ``mean`` for the play weights, or None to leave keys unweighted.
             Weights are applied only when the selector provides scores (PPM).
         softmax_scale: None = 1/sqrt(D); a float = that constant (released code).
+        qk_init: initialisation of ``to_qk`` (neither the paper nor the release specifies one):
+            ``default`` = PyTorch's conv init, q and k independent (released); ``tied`` (ours) =
+            the same random rows for q and k, so that at the start ``q_t . k_m`` is a
+            similarity of the context features (positive semi-definite) instead of a random
+            bilinear form; the two halves then train independently.
+        qk_init_gain: factor on the initial ``to_qk`` weights (ours; 1 = the default scale). The
+            logits scale with its square: at 1 on the tiny preset they have a std of ~0.01 and
+            the attention is uniform (entropy / log #keys = 0.99998, issue 9).
     """
 
     def __init__(
@@ -140,8 +168,14 @@ class AttentionMemory(_ProjectedValues):
         pe: Optional[nn.Module] = None,
         weight_mode: Optional[str] = "sum",
         softmax_scale: Optional[float] = None,
+        qk_init: str = "default",
+        qk_init_gain: float = 1.0,
     ) -> None:
         super().__init__()
+        if qk_init not in QK_INITS:
+            raise ValueError(f"qk_init must be one of {QK_INITS}, got {qk_init!r}")
+        if not qk_init_gain > 0:
+            raise ValueError(f"qk_init_gain must be > 0, got {qk_init_gain}")
         self.context_dim = context_dim
         self.value_dim = value_dim
         self.out_channels = value_dim
@@ -150,6 +184,7 @@ class AttentionMemory(_ProjectedValues):
         self.weight_mode = weight_mode
         self.softmax_scale = softmax_scale
         self.to_qk = nn.Conv2d(context_dim, 2 * qk_dim, 1, bias=False)  # released: no bias
+        init_qk(self.to_qk.weight, qk_init, qk_init_gain)
         self.to_v = nn.Conv2d(value_dim, value_dim, 1, bias=False)
         self.pe = pe
         # The residual gate starts closed (released code: `beta = zeros(1)`).

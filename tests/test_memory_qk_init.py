@@ -1,0 +1,61 @@
+"""Initialisation of the read-out's to_qk and temporal PE (ours, issue 9): the config keys, what they
+do to the weights and to the attention entropy at init, and that the released preset keeps the
+default (a converted checkpoint overwrites any init anyway)."""
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from ppmstereo.config import MemoryConfig, load_config
+from ppmstereo.memory import build_memory, init_qk
+from ppmstereo.memory.stats import summarize_stats
+
+CTX, VAL, QK = 16, 8, 16
+
+
+def make(**kw):
+    torch.manual_seed(0)
+    return build_memory(OmegaConf.structured(MemoryConfig(qk_dim=QK, k=3, **kw)), context_dim=CTX, value_dim=VAL)
+
+
+def test_tied_copies_q_rows_onto_k_rows_and_gain_scales():
+    default, tied = make(), make(qk_init="tied", qk_init_gain=3.0)
+    w0, w1 = default.to_qk.weight, tied.to_qk.weight
+    assert torch.equal(w1[:QK], w1[QK:]) and not torch.equal(w0[:QK], w0[QK:])
+    torch.testing.assert_close(w1[:QK], 3.0 * w0[:QK])  # same draws, scaled
+    w = torch.randn(4, 2, 1, 1)
+    assert torch.equal(init_qk(w.clone(), "default", 1.0), w)
+    with pytest.raises(ValueError, match="qk_init"):
+        make(qk_init="xavier")
+    with pytest.raises(ValueError, match="qk_init_gain"):
+        make(qk_init_gain=0.0)
+
+
+def test_pe_init_std_key():
+    assert make(pe_init_std=0.0).pe.table.abs().max() == 0
+    assert make(pe_init_std=1.0).pe.table.std() > 0.5
+    assert make().pe.table.std() < 0.05  # default 0.02
+
+
+def _entropy(mem, t=4, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    inp = torch.rand(1, t, CTX, 6, 8, generator=g)  # relu-like context: non-negative
+    f_cost = torch.randn(1, t, VAL, 6, 8, generator=g)
+    u = torch.rand(1, t, 1, 6, 8, generator=g)
+    state = mem.init_state(1, t, inp.device, stats=True)
+    with torch.no_grad():
+        _, state = mem(f_cost, mem.values(f_cost), u, mem.prepare(inp), state)
+    return summarize_stats(state.stats)["entropy"]
+
+
+def test_tied_gain_makes_the_attention_non_uniform_at_init():
+    assert _entropy(make()) > 0.999  # the bootstrap problem: uniform attention
+    assert _entropy(make(qk_init="tied", qk_init_gain=10.0)) < 0.9
+
+
+def test_presets_keep_or_set_the_init():
+    official = load_config("configs/model/ppmstereo_official.yaml").model.memory
+    assert official.qk_init == "default" and official.qk_init_gain == 1.0 and official.pe_init_std == 0.02
+    for name in ("ppmstereo", "ppmstereo_tiny"):
+        mem = load_config(f"configs/model/{name}.yaml").model.memory
+        assert mem.qk_init in ("default", "tied") and mem.qk_init_gain > 0
