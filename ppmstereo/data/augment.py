@@ -102,7 +102,10 @@ class StereoVideoAugmentor:
             self._color_jitter(out, rng)
             self._erase(out, rng)
         if self.spatial:
+            flags = out.get("degraded")
             out = self._spatial(out, rng)
+            if flags is not None:  # per-frame, not per-pixel: unchanged by the crop
+                out["degraded"] = flags
         return out
 
     # -- photometric ----------------------------------------------------------------------------

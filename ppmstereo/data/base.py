@@ -6,6 +6,8 @@ Every dataset yields a *sample*: a dict of torch tensors
 - ``disparity``: ``(T, 1, H, W)`` float32, positive pixels of the left view, NaN-free, 0 where invalid;
 - ``valid``: ``(T, 1, H, W)`` bool;
 - ``occlusion`` (synthetic only): ``(T, 1, H, W)`` bool, left pixels not visible in the right view;
+- ``degraded`` (synthetic only): ``(T,)`` bool, frames degraded on purpose (defocus + strong noise),
+  so that metrics can be reported on them alone;
 - ``meta``: ``{"dataset": str, "sequence": str, "frames": list[int]}`` (source frame indices).
 
 Datasets without ground truth (South Kensington) omit ``disparity`` and ``valid``.
@@ -86,7 +88,7 @@ def arrays_to_sample(arrays: Dict[str, np.ndarray], meta: Dict[str, Any]) -> Dic
 
     Args:
         arrays: ``left``/``right`` ``(T, H, W, 3)``; optional ``disparity`` ``(T, H, W)`` float,
-            ``valid`` ``(T, H, W)`` bool, ``occlusion`` ``(T, H, W)`` bool.
+            ``valid`` ``(T, H, W)`` bool, ``occlusion`` ``(T, H, W)`` bool, ``degraded`` ``(T,)`` bool.
         meta: goes to ``sample["meta"]`` unchanged.
 
     Valid is tightened to finite, ``0 < d < 512`` and disparity is zeroed wherever it is invalid,
@@ -115,6 +117,11 @@ def arrays_to_sample(arrays: Dict[str, np.ndarray], meta: Dict[str, Any]) -> Dic
         out["valid"] = torch.from_numpy(valid[:, None])
     if "occlusion" in arrays:
         out["occlusion"] = torch.from_numpy(np.asarray(arrays["occlusion"], dtype=bool)[:, None].copy())
+    if "degraded" in arrays:
+        flags = np.asarray(arrays["degraded"], dtype=bool)
+        if flags.shape != out["left"].shape[:1]:
+            raise ValueError(f"degraded must be ({out['left'].shape[0]},) per-frame flags, got {flags.shape}")
+        out["degraded"] = torch.from_numpy(flags.copy())
     out["meta"] = meta
     return out
 
@@ -128,6 +135,7 @@ class StereoVideoBatch:
         disparity: ``(B, T, 1, H, W)`` float32, positive pixels, 0 where invalid; ``None`` without GT.
         valid: ``(B, T, 1, H, W)`` bool; ``None`` without GT.
         occlusion: ``(B, T, 1, H, W)`` bool, or ``None`` unless every sample carries one.
+        degraded: ``(B, T)`` bool per-frame flags, or ``None`` unless every sample carries them.
         meta: one ``meta`` dict per clip.
     """
 
@@ -136,9 +144,10 @@ class StereoVideoBatch:
     disparity: Optional[torch.Tensor] = None
     valid: Optional[torch.Tensor] = None
     occlusion: Optional[torch.Tensor] = None
+    degraded: Optional[torch.Tensor] = None
     meta: List[Dict[str, Any]] = field(default_factory=list)
 
-    _TENSORS = ("left", "right", "disparity", "valid", "occlusion")
+    _TENSORS = ("left", "right", "disparity", "valid", "occlusion", "degraded")
 
     def _map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> "StereoVideoBatch":
         kw = {k: (None if getattr(self, k) is None else fn(getattr(self, k))) for k in self._TENSORS}
@@ -190,6 +199,8 @@ def collate_stereo(samples: Sequence[Dict[str, Any]]) -> StereoVideoBatch:
     # occlusion is an optional extra (synthetic): kept only when every sample has it.
     if all("occlusion" in s for s in samples):
         kw["occlusion"] = torch.stack([s["occlusion"] for s in samples])
+    if all("degraded" in s for s in samples):  # per-frame flags (synthetic), likewise optional
+        kw["degraded"] = torch.stack([s["degraded"] for s in samples])
     return StereoVideoBatch(meta=[s.get("meta", {}) for s in samples], **kw)
 
 

@@ -51,7 +51,7 @@ def _synthetic(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Data
         frames = min(frames, spec.first_n_frames)
     return SyntheticStereoVideo(
         spec.split, counts[spec.split], frames, syn.height, syn.width, seed=syn.seed,
-        clean=syn.clean, augmentor=augmentor, aug_seed=data_cfg.augment.seed,
+        clean=syn.clean, augmentor=augmentor, aug_seed=data_cfg.augment.seed, degraded_prob=syn.degraded_prob,
     )
 
 

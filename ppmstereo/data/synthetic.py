@@ -14,7 +14,8 @@ Scene model (all rendering is inverse mapping with ``cv2.remap``, so it is fast 
   and size scale by the same factor), so the disparity changes over time.
 - **Nuisances** (off with ``clean=True``): textureless objects and a flat background patch,
   Gaussian sensor noise per view and frame, per-frame brightness/contrast flicker with a per-view
-  exposure mismatch, and degraded frames (defocus + strong noise, one frame in five). They make single frames ambiguous but the scene stays the same across
+  exposure mismatch, and degraded frames (defocus + strong noise, one frame in five by default;
+  flagged per frame in the sample's ``degraded``). They make single frames ambiguous but the scene stays the same across
   frames, so they are recoverable over time.
 
 Disparity ranges scale with the width: at ``W = 128`` the background spans about 2-11 px and
@@ -95,9 +96,11 @@ class SyntheticStereoVideo(StereoVideoDataset):
         clean: turn every photometric nuisance off (textureless patches, noise, flicker).
         augmentor: optional training augmentation (see :mod:`ppmstereo.data.augment`).
         aug_seed: seed of the augmentation draws.
+        degraded_prob: probability that a frame is degraded (defocus + strong noise).
 
     Sample: ``left``/``right`` ``(T, 3, H, W)``, ``disparity``/``valid``/``occlusion``
-    ``(T, 1, H, W)``; valid is all True (the GT is exact everywhere, occluded pixels included).
+    ``(T, 1, H, W)``; valid is all True (the GT is exact everywhere, occluded pixels included);
+    ``degraded`` ``(T,)`` bool, the degraded frames (all False with ``clean``).
     """
 
     dataset_name = "synthetic"
@@ -113,8 +116,12 @@ class SyntheticStereoVideo(StereoVideoDataset):
         clean: bool = False,
         augmentor: Optional[Augmentor] = None,
         aug_seed: int = 0,
+        degraded_prob: float = DEGRADED_FRAME_PROB,
     ) -> None:
         super().__init__(augmentor=augmentor, seed=aug_seed)
+        if not 0.0 <= degraded_prob <= 1.0:
+            raise ValueError(f"degraded_prob must be in [0, 1], got {degraded_prob}")
+        self.degraded_prob = float(degraded_prob)
         if split not in SPLITS:
             raise ValueError(f"synthetic split must be one of {sorted(SPLITS)}, got {split!r}")
         if num_sequences < 1 or num_frames < 1 or height < 16 or width < 16:
@@ -225,7 +232,7 @@ class SyntheticStereoVideo(StereoVideoDataset):
 
     def render(self, index: int) -> Dict[str, np.ndarray]:
         """Clip ``index`` as numpy: ``left``/``right`` ``(T, H, W, 3)`` float32, ``disparity``,
-        ``valid``, ``occlusion`` ``(T, H, W)``."""
+        ``valid``, ``occlusion`` ``(T, H, W)``, ``degraded`` ``(T,)`` bool."""
         if not 0 <= index < len(self):
             raise IndexError(f"synthetic index {index} out of range [0, {len(self)})")
         geo, nui = self._rngs(index)
@@ -265,22 +272,25 @@ class SyntheticStereoVideo(StereoVideoDataset):
             x0 = np.clip(np.floor(xr).astype(np.int64), 0, W - 1)
             x1 = np.clip(x0 + 1, 0, W - 1)
             occ[t] = (xr < 0) | (rid[rows, x0] != lid) | (rid[rows, x1] != lid)
+        degraded = np.zeros(T, bool)
         if not self.clean:
-            self._add_photometric_nuisances(left, right, nui)
-        return {"left": left, "right": right, "disparity": disp, "valid": np.ones_like(occ), "occlusion": occ}
+            degraded = self._add_photometric_nuisances(left, right, nui)
+        return {"left": left, "right": right, "disparity": disp, "valid": np.ones_like(occ), "occlusion": occ,
+                "degraded": degraded}
 
-    def _add_photometric_nuisances(self, left: np.ndarray, right: np.ndarray, rng: np.random.Generator) -> None:
+    def _add_photometric_nuisances(self, left: np.ndarray, right: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Flicker, per-view exposure mismatch, sensor noise and degraded frames, in place.
 
         ``left``/``right``: ``(T, H, W, 3)`` float32. A *degraded* frame (probability
-        ``DEGRADED_FRAME_PROB``, e.g. a low-light or compressed frame) is defocused in both views
-        and gets strong extra noise: a per-frame matcher loses it, while the scene is the same as in
-        its neighbours, so it is recoverable over time (what the memory is for, paper §1).
+        ``degraded_prob``, default ``DEGRADED_FRAME_PROB``, e.g. a low-light or compressed frame) is
+        defocused in both views and gets strong extra noise: a per-frame matcher loses it, while the
+        scene is the same as in its neighbours, so it is recoverable over time (what the memory is
+        for, paper §1). Returns the ``(T,)`` bool flags of the degraded frames.
         """
         T = left.shape[0]
         gain = 1.0 + rng.uniform(-0.12, 0.12, T)  # flicker: one gain/bias per frame, both views
         bias = rng.uniform(-10.0, 10.0, T)
-        degraded = rng.random(T) < DEGRADED_FRAME_PROB
+        degraded = rng.random(T) < self.degraded_prob
         blur = rng.uniform(0.8, 1.6, T)
         for view in (left, right):
             for t in np.flatnonzero(degraded):
@@ -292,6 +302,7 @@ class SyntheticStereoVideo(StereoVideoDataset):
             view += rng.standard_normal(view.shape, dtype=np.float32) * sigma.astype(np.float32)[:, None, None, None]
         np.clip(left, 0, 255, out=left)
         np.clip(right, 0, 255, out=right)
+        return degraded
 
     def load_arrays(self, index: int) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
         clip = self.clips[index]

@@ -34,12 +34,14 @@ from ppmstereo.evaluation.inference import (
     windowed_inference,
 )
 from ppmstereo.evaluation.metrics import (
+    DEGRADED_EPE_PREFIX,
     EPE_PREFIX,
     TEPE_ABS_PREFIX,
     TEPE_MODES,
     TEPE_PREFIX,
     aggregate,
     bad_key,
+    frame_subset_metrics,
     sequence_metrics,
     zero_prediction_metrics,
 )
@@ -108,6 +110,8 @@ def build_predictor(cfg: DictConfig, device: torch.device, checkpoint: Optional[
             return lambda left, right: streaming_inference(
                 model, left, right, kernel_size=ev.kernel_size, iters=ev.iters, amp=ev.amp
             )
+        if ev.memory_stats:
+            return MemoryStatsPredictor(model, ev)
         return lambda left, right: windowed_inference(
             model, left, right, kernel_size=ev.kernel_size, stride=ev.stride, iters=ev.iters, amp=ev.amp
         )
@@ -122,6 +126,33 @@ def build_predictor(cfg: DictConfig, device: torch.device, checkpoint: Optional[
             left.shape[0], 1, *left.shape[-2:], dtype=torch.float32, device=left.device
         )
     raise UserError(f"eval.method must be one of {METHODS}, got {method!r}")
+
+
+class MemoryStatsPredictor:
+    """Windowed inference that also records the memory's read-out diagnostics (issue 9).
+
+    The predictions are those of :func:`windowed_inference`; :meth:`pop_memory` returns the
+    per-scale summary (``ppmstereo.memory.stats.summarize_states``, averaged over the windows) of
+    the sequences predicted since the last call.
+    """
+
+    def __init__(self, model: torch.nn.Module, ev: Any) -> None:
+        self.model, self.ev = model, ev
+        self._windows: list = []
+
+    def __call__(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        ev = self.ev
+        return windowed_inference(
+            self.model, left, right, kernel_size=ev.kernel_size, stride=ev.stride, iters=ev.iters,
+            amp=ev.amp, memory_stats=self._windows,
+        )
+
+    def pop_memory(self) -> dict[str, dict[str, float]]:
+        from ppmstereo.memory.stats import mean_summaries, summarize_states
+        from ppmstereo.model import SCALE_NAMES
+
+        windows, self._windows = self._windows, []
+        return mean_summaries([summarize_states(states, SCALE_NAMES) for _, states in windows])
 
 
 def validate_eval_config(cfg: DictConfig) -> None:
@@ -156,9 +187,17 @@ class SequenceResult:
     frames: int
     metrics: dict[str, float] = field(default_factory=dict)
     zero_metrics: dict[str, float] = field(default_factory=dict)
+    degraded_frames: int = 0  # frames flagged ``degraded`` (synthetic)
+    degraded_metrics: dict[str, float] = field(default_factory=dict)  # EPE on those frames
+    memory: dict[str, dict[str, float]] = field(default_factory=dict)  # read-out diagnostics
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "frames": self.frames, "metrics": self.metrics}
+        out = {"name": self.name, "frames": self.frames, "metrics": {**self.metrics, **self.degraded_metrics}}
+        if self.degraded_frames:
+            out["degraded_frames"] = self.degraded_frames
+        if self.memory:
+            out["memory"] = self.memory
+        return out
 
 
 def sequence_name(sample: dict, index: int) -> str:
@@ -239,7 +278,13 @@ def _score_all(
             gt, valid = sample["disparity"].float().cpu(), sample["valid"].cpu()
             result.metrics = sequence_metrics(pred, gt, valid, tepe=tepe)
             result.zero_metrics = zero_prediction_metrics(gt, valid, tepe=tepe)
+            if "degraded" in sample:
+                flags = torch.as_tensor(sample["degraded"]).bool()
+                result.degraded_frames = int(flags.sum())
+                result.degraded_metrics = frame_subset_metrics(pred, gt, valid, flags)
             bar.set_postfix(epe=f"{result.metrics['disp_epe_mean']:.3f}")
+        if hasattr(predictor, "pop_memory"):
+            result.memory = predictor.pop_memory()
         if prediction_dir is not None and (save_all or not has_gt):
             prediction_dir.mkdir(parents=True, exist_ok=True)
             np.save(prediction_dir / f"{_safe_name(name)}.npy", pred[:, 0].numpy().astype(np.float16))
@@ -274,6 +319,8 @@ def paper_columns(dataset_names: Sequence[str], tepe: str = "signed") -> list[tu
     """
     names = set(dataset_names)
     cols = [("EPE", f"{EPE_PREFIX}_mean")]
+    if "synthetic" in names:  # the synthetic frames degraded on purpose (defocus + noise)
+        cols.append(("EPE deg.", f"{DEGRADED_EPE_PREFIX}_mean"))
     if names != {"sintel"}:
         cols.append(("δ1px", bad_key(EPE_PREFIX, 1.0)))
     if names != {"dynamic_replica"}:
@@ -402,12 +449,18 @@ def summarize(
     scored = [r for r in results if r.metrics]
     zero_agg = aggregate((r.zero_metrics, r.frames) for r in scored)
     tepe_key = f"{TEPE_ABS_PREFIX if ev.tepe == 'abs' else TEPE_PREFIX}_mean"
+    agg = aggregate((r.metrics, r.frames) for r in scored)
+    # Degraded-frame EPE: weighted by each sequence's number of degraded frames (a frame mean).
+    agg.update(aggregate((r.degraded_metrics, r.degraded_frames) for r in scored if r.degraded_frames))
+    memory = _memory_aggregate(results)
     return {
         "method": ev.method,
         "preset": _preset_name(cfg),
         "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "sequences": [r.to_json() for r in results],
-        "aggregate": aggregate((r.metrics, r.frames) for r in scored),
+        "aggregate": agg,
+        **({"memory": memory} if memory else {}),
+        "num_degraded_frames": sum(r.degraded_frames for r in scored),
         "zero_tepe": zero_agg.get(tepe_key),
         "zero_aggregate": zero_agg,
         "num_sequences": len(results),
@@ -426,6 +479,13 @@ def summarize(
             "datasets": [OmegaConf.to_container(spec) for spec in cfg.data.test],
         },
     }
+
+
+def _memory_aggregate(results: Sequence[SequenceResult]) -> dict[str, dict[str, float]]:
+    """Per-scale read-out diagnostics averaged over the sequences (empty when none recorded)."""
+    from ppmstereo.memory.stats import mean_summaries
+
+    return mean_summaries([r.memory for r in results if r.memory])
 
 
 def counts_line(summary: dict[str, Any]) -> str:
@@ -449,7 +509,7 @@ def format_report(
     lines = [f"## {label} — {summary['preset']}", "", counts_line(summary), ""]
     scored = [r for r in results if r.metrics]
     if scored:
-        rows = [(r.name, r.frames, r.metrics) for r in scored]
+        rows = [(r.name, r.frames, {**r.metrics, **r.degraded_metrics}) for r in scored]
         lines += [markdown_table(rows, columns), ""]
         frames = sum(r.frames for r in scored)
         agg_rows = [
@@ -457,6 +517,18 @@ def format_report(
             ("zero prediction (TEPE reference)", frames, summary["zero_aggregate"]),
         ]
         lines += ["Aggregate (frame-weighted):", "", markdown_table(agg_rows, columns, "method"), ""]
+    if summary.get("memory"):
+        lines += ["Memory read-out (mean over windows and iterations):", "", memory_table(summary["memory"]), ""]
+    return "\n".join(lines)
+
+
+def memory_table(memory: dict[str, dict[str, float]]) -> str:
+    """Markdown: per scale alpha, attention entropy / log(#keys), read-out share, self mass, pick |m - t|."""
+    cols = [("α", "alpha"), ("entropy", "entropy"), ("logit std", "logit_std"), ("share", "share"),
+            ("self mass", "self_mass"), ("pick |m−t|", "pick_distance")]
+    lines = ["| scale | " + " | ".join(c for c, _ in cols) + " |", "|" + "---|" * (len(cols) + 1)]
+    for name, values in memory.items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(values.get(k)) for _, k in cols) + " |")
     return "\n".join(lines)
 
 

@@ -257,6 +257,7 @@ def windowed_inference(
     stride: Optional[int] = None,
     iters: int = 20,
     amp: str = "none",
+    memory_stats: Optional[list] = None,
 ) -> Tensor:
     """Disparity of a whole stereo video through overlapping windows (DESIGN.md §5).
 
@@ -271,6 +272,9 @@ def windowed_inference(
         kernel_size, stride: window length and step (``stride=None`` means ``kernel_size // 2``).
         iters: refinement iterations (N = 20 at test time).
         amp: ``"none"`` (fp32), ``"bf16"`` or ``"fp16"`` (CUDA only) autocast.
+        memory_stats: a list to collect the memory's read-out diagnostics in (issue 9): each
+            window runs with fresh states that record them (same predictions) and appends
+            ``(window, final memory states)``. None (default): nothing is recorded.
 
     Returns:
         ``(T, 1, H, W)`` float32 on ``left``'s device, one prediction per input frame.
@@ -280,12 +284,18 @@ def windowed_inference(
     device = _model_device(model, left.device)
     model.eval()
     out = torch.empty(num_frames, 1, height, width, dtype=torch.float32, device=left.device)
+    memories = getattr(model, "memories", None) if memory_stats is not None else None
     with torch.no_grad():
         for win in window_plan(num_frames, kernel_size, stride):
-            disp, _ = _run_clip(
-                model, left[win.start : win.end], right[win.start : win.end], iters, amp, device
+            kwargs = {}
+            if memories is not None:
+                kwargs["memory_states"] = [m.init_state(1, win.end - win.start, device, stats=True) for m in memories]
+            disp, res = _run_clip(
+                model, left[win.start : win.end], right[win.start : win.end], iters, amp, device, **kwargs
             )
             out[win.keep_start : win.keep_end] = disp[win.keep_start - win.start : win.keep_end - win.start]
+            if memories is not None:
+                memory_stats.append((win, list(getattr(res, "memory_states", None) or [])))
     return out
 
 
@@ -346,7 +356,8 @@ def carry_memory_states(
     frames later, so its position ``p`` holds the old window's frame ``p + shift``. This moves
     every entry to the position of the frame it came from, drops the entries about frames that
     left the window, and starts the new frames at zero (as a fresh state would). The read-out
-    counter ``iteration`` is kept; the trace is per window and restarts (empty if it was on).
+    counter ``iteration`` is kept; the trace and the diagnostics (``stats``) are per window and
+    restart (empty if they were on).
 
     Args:
         states: the previous window's states (one per scale), or None.
@@ -384,11 +395,13 @@ def carry_memory_states(
                     f"memory state extra[{key!r}] has shape {tuple(value.shape)}; cannot carry it "
                     f"to the next window (expected (B, {old}) or (B, {old}, {old}) per frame)"
                 )
+        fresh = {"stats": []} if getattr(state, "stats", None) is not None else {}
         carried.append(replace(
             state,
             counts=_shift_frames(counts, 2, shift, frames),
             extra=extra,
             trace=None if state.trace is None else [],
+            **fresh,
         ))
     return carried
 

@@ -31,6 +31,7 @@ _MIN_COUNT = 1e-5
 EPE_PREFIX = "disp_epe"
 TEPE_PREFIX = "disp_temp_epe"
 TEPE_ABS_PREFIX = "disp_temp_abs_epe"
+DEGRADED_EPE_PREFIX = "disp_epe_degraded"  # EPE over the degraded frames only (synthetic)
 TEPE_MODES = ("signed", "abs", "both")
 
 
@@ -109,6 +110,38 @@ def sequence_metrics(
     return out
 
 
+def frame_subset_metrics(
+    pred: Tensor, gt: Tensor, valid: Tensor, frames: Tensor, prefix: str = DEGRADED_EPE_PREFIX
+) -> dict[str, float]:
+    """EPE and its bad-k rates over a subset of the frames (e.g. the degraded ones).
+
+    The same definition as :func:`sequence_metrics`' EPE (zeroed outside ``valid``, divided by
+    the non-zero entries), restricted to the frames where ``frames`` is True.
+
+    Args:
+        pred, gt, valid: as :func:`sequence_metrics`, ``(T, 1, H, W)`` or ``(T, H, W)``.
+        frames: ``(T,)`` bool, the frames that count.
+        prefix: key prefix (default ``disp_epe_degraded``: keys ``disp_epe_degraded_mean``,
+            ``disp_epe_degraded_bad_{0.5,1,2,3}px``).
+    Returns:
+        The keys, or ``{}`` when no frame is selected (absent, never NaN).
+    """
+    p, d, m = _as_video(pred, "pred"), _as_video(gt, "gt"), _as_video(valid, "valid")
+    frames = torch.as_tensor(frames)
+    if frames.dim() != 1 or frames.shape[0] != p.shape[0] or not (p.shape == d.shape == m.shape):
+        raise ValueError(
+            f"need pred, gt, valid of one shape (T, ...) and frames (T,), got {tuple(pred.shape)}, "
+            f"{tuple(gt.shape)}, {tuple(valid.shape)}, {tuple(frames.shape)}"
+        )
+    frames = frames.bool().to(p.device)
+    if not bool(frames.any()):
+        return {}
+    m = ((m > 0.5) if m.dtype != torch.bool else m) & torch.isfinite(d)
+    zero = torch.zeros((), dtype=torch.float32, device=p.device)
+    err = torch.where(m, (p.float() - torch.where(m, d.float(), zero)).abs(), zero)
+    return error_summary(err[frames], prefix)
+
+
 def aggregate(results: Iterable[tuple[Mapping[str, float], int]]) -> dict[str, float]:
     """Frame-count-weighted mean of per-sequence metrics.
 
@@ -142,6 +175,7 @@ def zero_prediction_metrics(gt: Tensor, valid: Tensor, tepe: str = "signed") -> 
 
 __all__ = [
     "BAD_THRESHOLDS",
+    "DEGRADED_EPE_PREFIX",
     "EPE_PREFIX",
     "TEPE_ABS_PREFIX",
     "TEPE_MODES",
@@ -149,6 +183,7 @@ __all__ = [
     "aggregate",
     "bad_key",
     "error_summary",
+    "frame_subset_metrics",
     "sequence_metrics",
     "zero_prediction_metrics",
 ]

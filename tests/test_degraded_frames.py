@@ -1,0 +1,109 @@
+"""Degraded frames of the synthetic data: the per-frame flag, its way through collation and
+augmentation, the EPE on the flagged frames alone, and the evaluator's aggregate of it."""
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from ppmstereo.config import AugmentConfig, load_config
+from ppmstereo.data import build_dataset, collate_stereo
+from ppmstereo.data.augment import StereoVideoAugmentor
+from ppmstereo.data.synthetic import SyntheticStereoVideo
+from ppmstereo.evaluation.evaluator import run_evaluation
+from ppmstereo.evaluation.metrics import frame_subset_metrics
+
+
+def _ds(prob=0.2, clean=False, t=12, n=3):
+    return SyntheticStereoVideo("test", n, t, 32, 64, seed=0, clean=clean, degraded_prob=prob)
+
+
+def test_flags_mark_the_frames_that_were_degraded():
+    noisy, clean = _ds(prob=0.4), _ds(prob=0.4, clean=True)
+    found = 0
+    for i in range(3):
+        sample = noisy[i]
+        flags = sample["degraded"]
+        assert flags.dtype == torch.bool and flags.shape == (12,)
+        # degraded = defocus + strong extra noise: far from the clean render of the same scene
+        resid = (sample["left"] - clean[i]["left"]).flatten(1).std(dim=1)
+        if flags.any() and (~flags).any():
+            assert resid[flags].min() > resid[~flags].max()
+            found += 1
+        assert not clean[i]["degraded"].any()
+    assert found >= 1
+
+
+def test_default_probability_keeps_the_default_data_unchanged():
+    a = SyntheticStereoVideo("val", 1, 6, 32, 64)[0]
+    b = SyntheticStereoVideo("val", 1, 6, 32, 64, degraded_prob=0.2)[0]
+    assert torch.equal(a["left"], b["left"]) and torch.equal(a["degraded"], b["degraded"])
+    assert not _ds(prob=0.0)[0]["degraded"].any() and _ds(prob=1.0)[0]["degraded"].all()
+    with pytest.raises(ValueError, match="degraded_prob"):
+        _ds(prob=1.5)
+
+
+def test_config_key_reaches_the_dataset():
+    cfg = load_config("configs/train/synthetic.yaml", ["data.synthetic.degraded_prob=1.0", "data.synthetic.num_test=1"])
+    assert build_dataset(cfg.data, "test")[0]["degraded"].all()
+
+
+def test_collation_and_augmentation_keep_the_flags():
+    ds = _ds(t=4)
+    batch = collate_stereo([ds[0], ds[1]])
+    assert batch.degraded.shape == (2, 4) and torch.equal(batch.degraded[1], ds[1]["degraded"])
+    assert batch.to("cpu").degraded is not None
+    without = {k: v for k, v in ds[0].items() if k != "degraded"}
+    assert collate_stereo([ds[0], without]).degraded is None
+    cfg = OmegaConf.structured(AugmentConfig(enabled=True, crop_size=[16, 32]))
+    aug = StereoVideoAugmentor.from_config(cfg)
+    arrays = ds.render(0)
+    out = aug(arrays, np.random.default_rng(0))
+    assert out["left"].shape[1:3] == (16, 32)
+    assert np.array_equal(out["degraded"], arrays["degraded"])
+
+
+def test_frame_subset_epe_by_hand():
+    gt = torch.full((3, 1, 2, 2), 4.0)
+    pred = gt.clone()
+    pred[0] += 1.0  # frame 0: error 1 everywhere
+    pred[2, 0, 0, 0] += 3.0  # frame 2: one pixel off by 3
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    out = frame_subset_metrics(pred, gt, valid, torch.tensor([True, False, True]))
+    assert out["disp_epe_degraded_mean"] == pytest.approx((4 * 1.0 + 3.0) / 5)  # non-zero entries
+    assert out["disp_epe_degraded_bad_2px"] == pytest.approx(100 / 5)
+    assert frame_subset_metrics(pred, gt, valid, torch.tensor([False, True, False]))["disp_epe_degraded_mean"] == 0
+    assert frame_subset_metrics(pred, gt, valid, torch.zeros(3, dtype=torch.bool)) == {}
+    valid[0, 0, 0, 0] = False  # an invalid pixel does not count
+    out = frame_subset_metrics(pred, gt, valid, torch.tensor([True, False, False]))
+    assert out["disp_epe_degraded_mean"] == pytest.approx(1.0) and out["disp_epe_degraded_bad_0.5px"] == 100
+    with pytest.raises(ValueError, match="frames"):
+        frame_subset_metrics(pred, gt, valid, torch.ones(2, dtype=torch.bool))
+
+
+def _seq(name, flags, err):
+    t = len(flags)
+    gt = torch.full((t, 1, 4, 4), 5.0)
+    return {
+        "left": torch.full((t, 3, 4, 4), float(err)), "right": torch.zeros(t, 3, 4, 4),
+        "disparity": gt, "valid": torch.ones_like(gt, dtype=torch.bool),
+        "degraded": torch.tensor(flags), "meta": {"dataset": "fake", "sequence": name},
+    }
+
+
+def test_evaluator_weights_degraded_epe_by_degraded_frames(tmp_path):
+    from ppmstereo.evaluation.evaluator import evaluate_predictor, paper_columns, summarize
+
+    # the prediction is off by the value stored in the left view: 1 px on a, 3 px on b
+    data = [_seq("a", [True, False, False, False], 1), _seq("b", [True, True, True, False], 3)]
+    results = evaluate_predictor(lambda left, right: 5.0 + left[:, :1], data)
+    cfg = load_config(None, [f"eval.output_dir={tmp_path}"])
+    res = summarize(cfg, results, 2, tmp_path, None, paper_columns(["synthetic"]))
+    assert res["num_degraded_frames"] == 4
+    # a frame mean over the 4 degraded frames (1 + 3 + 3 + 3) / 4, not the frame-weighted 2.0
+    assert res["aggregate"]["disp_epe_degraded_mean"] == pytest.approx(2.5)
+    assert res["aggregate"]["disp_epe_mean"] == pytest.approx(2.0)
+    assert res["sequences"][1]["degraded_frames"] == 3
+    assert res["sequences"][0]["metrics"]["disp_epe_degraded_mean"] == pytest.approx(1.0)
+    assert ("EPE deg.", "disp_epe_degraded_mean") in paper_columns(["synthetic"])
+    assert all(key != "disp_epe_degraded_mean" for _, key in paper_columns(["sintel"]))
