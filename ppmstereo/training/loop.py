@@ -352,8 +352,12 @@ def _prune(ckpt_dir: Path, keep_last: int) -> None:
         path.unlink(missing_ok=True)
 
 
-def train_step(tr: Trainer, batch: Any) -> tuple[dict[str, float], bool, Any]:
+def train_step(tr: Trainer, batch: Any, memory_stats: bool = False) -> tuple[dict[str, float], bool, Any]:
     """One forward/backward/update on a batch.
+
+    Args:
+        memory_stats: also record the memory's read-out diagnostics (issue 9) in
+            ``out.memory_states`` (logging steps only; other steps compute none).
 
     Returns:
         The loss metrics, whether the step was applied (False: non-finite loss on some rank, so
@@ -363,8 +367,11 @@ def train_step(tr: Trainer, batch: Any) -> tuple[dict[str, float], bool, Any]:
     tr.model.train()
     batch = batch.to(info.device)
     dtype = autocast_dtype(cfg.train.amp)
+    kwargs = {}
+    if memory_stats:
+        kwargs["memory_states"] = stats_states(tr.bare_model, batch.batch_size, batch.num_frames, info.device)
     with torch.autocast(info.device.type, dtype=dtype, enabled=dtype is not None):
-        out = tr.model(batch.left, batch.right, iters=cfg.model.train_iters)
+        out = tr.model(batch.left, batch.right, iters=cfg.model.train_iters, **kwargs)
     # The loss runs in fp32 whatever the autocast dtype.
     loss, metrics = tr.loss_fn(
         [p.float() for p in out.predictions], [c.float() for c in out.confidences],
@@ -403,13 +410,16 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
     tick = time.perf_counter()
     for batch in tr.loader:
         tr.meter["lr"] = tr.optimizer.param_groups[0]["lr"]  # the lr this step used
-        metrics, applied, out = train_step(tr, batch)
+        stats_step = _is_log_step(tr, state.step + 1)
+        metrics, applied, out = train_step(tr, batch, memory_stats=stats_step)
         _step_schedule(tr, applied)
         state.step += 1
         state.index += 1
         _count_nonfinite(tr, state, applied)
         tock = time.perf_counter()
         _log_step(tr, state, metrics, applied, tock - tick)
+        if stats_step:
+            _log_memory(tr, state.step, out)
         if cfg.image_every > 0 and state.step % cfg.image_every == 0:
             _log_images(tr, state.step, batch, out)
         if cfg.val_every > 0 and state.step % cfg.val_every == 0:
@@ -466,8 +476,7 @@ def _log_step(
             meter.setdefault("sums", {})[key] = meter.get("sums", {}).get(key, 0.0) + float(value)
     clips_per_s = tr.cfg.train.batch_size * tr.info.world_size * meter["steps"] / max(meter["seconds"], 1e-9)
     tr.logger.progress(1, {"loss": float(metrics.get("loss", float("nan"))), "clips/s": clips_per_s})
-    every = max(tr.cfg.train.log_every, 1)
-    if state.step % every != 0 and state.step != tr.cfg.train.steps:
+    if not _is_log_step(tr, state.step):
         return
     sums = meter.get("sums", {})
     means = {k: v / max(meter.get("n", 0), 1) for k, v in sorted(sums.items())}
@@ -478,6 +487,36 @@ def _log_step(
     text = " ".join(f"{k}={v:.4g}" for k, v in {**means, **extra}.items())
     tr.logger.info(f"step {state.step}/{tr.cfg.train.steps} {text}")
     tr.meter = {}
+
+
+def _is_log_step(tr: Trainer, step: int) -> bool:
+    """Whether ``step`` (1-based) writes the log: every ``train.log_every`` steps and the last."""
+    return step % max(tr.cfg.train.log_every, 1) == 0 or step == tr.cfg.train.steps
+
+
+def stats_states(model: nn.Module, batch: int, frames: int, device: torch.device) -> Optional[list]:
+    """Fresh per-scale memory states that record the read-out diagnostics, or None (no memories)."""
+    memories = getattr(unwrap_model(model), "memories", None)
+    if memories is None:
+        return None
+    return [m.init_state(batch, frames, device, stats=True) for m in memories]
+
+
+def _log_memory(tr: Trainer, step: int, out: Any) -> None:
+    """Per scale: alpha, attention entropy, read-out share, picks (``memory/<scale>/...``)."""
+    from ppmstereo.memory.stats import flat_scalars, summarize_states
+    from ppmstereo.model import SCALE_NAMES
+
+    summary = summarize_states(getattr(out, "memory_states", None) or [], SCALE_NAMES)
+    if not summary:
+        return
+    scalars = flat_scalars(summary, "memory")
+    if tr.info.is_main:
+        tr.logger.scalars(step, {k.split("/", 1)[1]: v for k, v in scalars.items()}, "memory")
+        text = " ".join(
+            f"{name}: a={v['alpha']:.4g} H={v['entropy']:.4f} share={v['share']:.3g}" for name, v in summary.items()
+        )
+        tr.logger.info(f"step {step} memory {text}")
 
 
 def _log_images(tr: Trainer, step: int, batch: Any, out: Any) -> None:
