@@ -1,0 +1,68 @@
+"""scripts/inspect_memory.py: the heat map of picks and attention mass, its JSON, both sources."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ["data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.num_test=2",
+         "data.synthetic.eval_frames=4", "data.synthetic.degraded_prob=0.5"]
+
+
+@pytest.fixture(scope="module")
+def inspect():
+    spec = importlib.util.spec_from_file_location("inspect_memory_script", ROOT / "scripts" / "inspect_memory.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_mass_matrix_places_mass_at_picked_frames(inspect):
+    picked = np.array([[0, 1], [2, -1], [1, 2]])
+    mass = np.array([[0.7, 0.3], [1.0, 0.0], [0.4, 0.6]])
+    mat = inspect.mass_matrix(picked, mass, 3)
+    assert mat[0, 0] == 0.7 and mat[1, 0] == 0.3 and mat[2, 1] == 1.0 and mat[2, 2] == 0.6
+    assert np.isnan(mat[0, 1]) and np.isnan(mat[0, 2])  # not picked
+    img = inspect.draw_matrix(mat, 1.0, np.array([False, True, False]))
+    cell = inspect.CELL
+    assert img.shape == (3 * cell + 3, 3 * cell + 3, 3)
+    assert tuple(img[3 + cell + 1, 0]) == inspect.MARK  # degraded frame 1 marked on the y axis
+    assert tuple(img[3 + 1, 3 + cell + 1]) == inspect.NOT_PICKED  # (m=0, t=1) not picked
+
+
+def test_init_model_writes_png_and_json(inspect, tmp_path, capsys):
+    report = inspect.main(["--init", str(ROOT / "configs" / "train" / "synthetic.yaml"), "--set", *SMALL,
+                           "model.memory.k=2", "--frames", "4", "--iters", "2", "--clips", "0", "1",
+                           "--out", str(tmp_path)])
+    name = report["sequence"]
+    img = cv2.imread(str(tmp_path / f"memory_{name}.png"))
+    assert img is not None and img.shape[0] > 50 and img.shape[1] > 50
+    saved = json.loads((tmp_path / f"memory_{name}.json").read_text())
+    assert set(saved["summary"]) == {"1/16", "1/8", "1/4"} and saved["clips"] == [0, 1]
+    quarter = saved["scales"]["1/4"]
+    assert len(quarter["picked"]) == 2 and len(quarter["picked"][0]) == 4  # N=2 at 1/4, T=4
+    assert all(len(row) == 2 for row in quarter["picked"][0])  # K=2
+    assert saved["summary"]["1/4"]["alpha"] == 0.0 and len(saved["degraded"]) == 4
+    assert "1/4" in capsys.readouterr().out
+
+
+def test_checkpoint_source_and_no_memory(inspect, tmp_path, capsys):
+    from ppmstereo.checkpoint import save_checkpoint
+    from ppmstereo.config import load_config
+    from ppmstereo.model import build_model
+
+    cfg = load_config(str(ROOT / "configs" / "train" / "synthetic.yaml"), [*SMALL, "model.memory.policy=none"])
+    model = build_model(cfg.model)
+    path = tmp_path / "run" / "checkpoints" / "last.pt"
+    save_checkpoint(path, {"config": OmegaConf.to_container(cfg), "model": model.state_dict(), "step": 0})
+    report = inspect.main([str(path), "--frames", "3", "--iters", "2"])
+    out_dir = tmp_path / "run" / "inspect"
+    assert (out_dir / f"memory_{report['sequence']}.json").is_file()
+    assert not list(out_dir.glob("*.png")) and report["summary"] == {}
+    assert "has no read-out" in capsys.readouterr().out
