@@ -3,15 +3,26 @@
     python scripts/ablate.py configs/ablation/buffer_*.yaml --steps 300
     python scripts/ablate.py configs/ablation/k*.yaml --steps 300 --out runs/ablation_k \
         --set data.synthetic.eval_frames=20 train.batch_size=1
+    python scripts/ablate.py configs/ablation/buffer_{none,ppm}.yaml --steps 200 --seeds 3 \
+        --data-config configs/data/synthetic_memory.yaml --out runs/ablation_seeded
 
 Each ablation file is a 1-3 key delta under ``model.memory``. For every file the config is
-``--base`` (a training preset) <- the ablation <- ``--eval-config`` <- ``--set`` overrides; it is
-trained with :func:`ppmstereo.training.run_training` into ``<out>/<ablation name>`` (re-running
-resumes, and a finished run is not retrained), then evaluated with
-:func:`ppmstereo.evaluation.evaluator.run_evaluation` on its ``checkpoints/last.pt``. Parameter
-count and inference time per frame are measured on a random clip with the evaluation protocol
-(windowed inference, ``eval.iters``). The markdown table and a JSON of all rows go to
-``<out>/ablation.md`` and ``<out>/ablation.json``; every run keeps its own directory.
+``--base`` (a training preset) <- the ablation <- ``--eval-config`` <- ``--data-config`` <-
+``--set`` overrides; it is trained with :func:`ppmstereo.training.run_training` into
+``<out>/<ablation name>`` (re-running resumes, and a finished run is not retrained), then
+evaluated with :func:`ppmstereo.evaluation.evaluator.run_evaluation` on its
+``checkpoints/last.pt``. Parameter count and inference time per frame are measured on a random
+clip with the evaluation protocol (windowed inference, ``eval.iters``). The markdown table and a
+JSON of all rows go to ``<out>/ablation.md`` and ``<out>/ablation.json``; every run keeps its own
+directory.
+
+``--seeds N`` (N > 1) trains every config N times, with ``train.seed`` = 0 .. N-1 (model
+initialisation and data order), into ``<out>/<ablation name>_seed<s>``, and reports mean ± std
+(sample standard deviation over the seeds) per config. It also reports the EPE on the frames the
+synthetic data degraded on purpose, α of each scale at the end of training, and, against
+``--reference`` (default ``buffer_none``), whether each config's mean is lower on TEPE and on the
+degraded-frame EPE by more than twice the larger of the two configs' seed standard deviations.
+Time per frame is measured once per config (seed 0).
 
 Columns follow the paper's Sintel tables: δ3px (% of pixels with EPE > 3), TEPE, δt1px and
 δt3px (% of temporal errors > 1 / 3 px), plus EPE so that TEPE is never read alone, and the
@@ -23,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -47,6 +59,18 @@ METRIC_COLUMNS = (
 )
 
 
+SEEDED_COLUMNS = (
+    ("EPE", "disp_epe_mean", "{:.3f}"),
+    ("EPE deg.", "disp_epe_degraded_mean", "{:.3f}"),
+    ("TEPE", "disp_temp_epe_mean", "{:.3f}"),
+    ("δt1px", "disp_temp_epe_bad_1px", "{:.2f}"),
+    ("δ3px", "disp_epe_bad_3px", "{:.2f}"),
+    ("δt3px", "disp_temp_epe_bad_3px", "{:.2f}"),
+)
+#: the goal of issue 9: lower than the reference on these by more than twice the larger seed std
+CRITERION_KEYS = (("TEPE", "disp_temp_epe_mean"), ("EPE deg.", "disp_epe_degraded_mean"))
+
+
 def compose_config(
     ablation: Path,
     *,
@@ -56,15 +80,22 @@ def compose_config(
     steps: int,
     overrides: Sequence[str] = (),
     extra: Sequence[str] = (),
+    data_config: Optional[Path] = None,
+    name: Optional[str] = None,
 ) -> DictConfig:
-    """The resolved config of one ablation run: base <- ablation <- eval preset <- overrides."""
+    """The resolved config of one ablation run: base <- ablation <- eval preset <- data <- overrides.
+
+    ``data_config`` comes after the eval preset, which includes the default data config itself.
+    ``name`` is the run name (default: the ablation file's stem).
+    """
     files = [base.resolve(), ablation.resolve()] + ([eval_config.resolve()] if eval_config else [])
+    files += [data_config.resolve()] if data_config else []
     with tempfile.TemporaryDirectory() as tmp:
         combo = Path(tmp) / f"{ablation.stem}.yaml"
         combo.write_text("base: [" + ", ".join(json.dumps(str(f)) for f in files) + "]\n")
         fixed = [
             f"run.dir={out_dir}",
-            f"run.name={ablation.stem}",
+            f"run.name={name or ablation.stem}",
             f"train.steps={steps}",
             "eval.baselines=false",  # the SGBM/zero baselines are the same for every row
         ]
@@ -102,8 +133,10 @@ def measure_model(checkpoint: Path, cfg: DictConfig, frames: int, height: int, w
     return {"params_m": params, "ms_per_frame": 1e3 * (time.perf_counter() - start) / frames}
 
 
-def run_ablation(cfg: DictConfig, timing_shape: Sequence[int], command: list[str]) -> dict[str, Any]:
-    """Train, evaluate and time one config; returns its table row."""
+def run_ablation(
+    cfg: DictConfig, timing_shape: Sequence[int], command: list[str], timed: bool = True
+) -> dict[str, Any]:
+    """Train, evaluate and (if ``timed``) time one config; returns its table row."""
     from ppmstereo.evaluation.evaluator import run_evaluation
     from ppmstereo.training import run_training
 
@@ -119,8 +152,12 @@ def run_ablation(cfg: DictConfig, timing_shape: Sequence[int], command: list[str
         "memory": OmegaConf.to_container(cfg.model.memory),
         "metrics": dict(summary["aggregate"]),
         "zero_tepe": summary.get("zero_tepe"),
+        "memory_eval": summary.get("memory", {}),
+        "seed": int(cfg.train.seed),
+        "steps": int(cfg.train.steps),
     }
-    row.update(measure_model(checkpoint, cfg, *timing_shape))
+    if timed:
+        row.update(measure_model(checkpoint, cfg, *timing_shape))
     return row
 
 
@@ -146,6 +183,105 @@ def format_table(rows: Sequence[dict[str, Any]], zero_tepe: Optional[float] = No
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------------------------
+# Seeds: mean ± std
+# --------------------------------------------------------------------------------------------
+
+
+def mean_std(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for one value); NaN mean for none."""
+    vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    if not vals:
+        return float("nan"), float("nan")
+    return statistics.fmean(vals), (statistics.stdev(vals) if len(vals) > 1 else 0.0)
+
+
+def group_seeds(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per config (``row["config"]``, in first-seen order): per-key mean/std over seeds."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault(row["config"], []).append(row)
+    out = []
+    for name, runs in groups.items():
+        keys = sorted({k for r in runs for k in r["metrics"]})
+        stats = {k: mean_std([r["metrics"].get(k) for r in runs]) for k in keys}
+        scales = sorted({s for r in runs for s in r.get("memory_eval", {})}, key=_scale_order)
+        memory = {
+            s: {k: mean_std([r.get("memory_eval", {}).get(s, {}).get(k) for r in runs])
+                for k in ("alpha", "share", "entropy")}
+            for s in scales
+        }
+        timed = [r for r in runs if r.get("ms_per_frame") is not None]
+        out.append({
+            "config": name, "seeds": [r["seed"] for r in runs], "stats": stats, "memory": memory,
+            "params_m": timed[0]["params_m"] if timed else None,
+            "ms_per_frame": timed[0]["ms_per_frame"] if timed else None,
+        })
+    return out
+
+
+def _scale_order(name: str) -> float:
+    try:
+        return -1.0 / float(name.split("/")[1])  # 1/16, 1/8, 1/4
+    except (IndexError, ValueError):
+        return 0.0
+
+
+def _pm(stat: tuple[float, float], spec: str) -> str:
+    mean, std = stat
+    if mean is None or math.isnan(mean):
+        return "–"
+    return f"{spec.format(mean)} ± {spec.format(std)}"
+
+
+def format_seeded_table(groups: Sequence[dict[str, Any]], zero_tepe: Optional[float] = None) -> str:
+    """Markdown: mean ± std over seeds per config; α per scale (1/16, 1/8, 1/4) at the end."""
+    head = ["config", "seeds", *(c for c, _, _ in SEEDED_COLUMNS), "α (1/16, 1/8, 1/4)", "share 1/4", "ms / frame"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for g in groups:
+        cells = [g["config"], str(len(g["seeds"]))]
+        cells += [_pm(g["stats"].get(key, (float("nan"), 0.0)), spec) for _, key, spec in SEEDED_COLUMNS]
+        mem = g["memory"]
+        cells.append(", ".join(f"{mem[s]['alpha'][0]:.3f}" for s in mem) if mem else "–")
+        quarter = mem.get("1/4", {}).get("share")
+        cells.append(_pm(quarter, "{:.3f}") if quarter else "–")
+        cells.append(_fmt(g.get("ms_per_frame"), "{:.0f}"))
+        lines.append("| " + " | ".join(cells) + " |")
+    if zero_tepe is not None:
+        cells = ["zero prediction", "–"] + ["–"] * len(SEEDED_COLUMNS) + ["–", "–", "–"]
+        cells[2 + [c for c, _, _ in SEEDED_COLUMNS].index("TEPE")] = _fmt(zero_tepe, "{:.3f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def criterion(groups: Sequence[dict[str, Any]], reference: str) -> list[dict[str, Any]]:
+    """Per config vs ``reference``: mean(ref) - mean(config) against 2 x the larger seed std."""
+    ref = next((g for g in groups if g["config"] == reference), None)
+    if ref is None:
+        return []
+    out = []
+    for g in groups:
+        if g is ref:
+            continue
+        for label, key in CRITERION_KEYS:
+            (m_ref, s_ref), (m, s) = ref["stats"].get(key, (math.nan, 0.0)), g["stats"].get(key, (math.nan, 0.0))
+            gain, bar = m_ref - m, 2.0 * max(s_ref, s)
+            out.append({"config": g["config"], "reference": reference, "metric": label, "gain": gain,
+                        "twice_max_std": bar, "passes": bool(gain > bar)})
+    return out
+
+
+def format_criterion(checks: Sequence[dict[str, Any]]) -> str:
+    lines = []
+    for c in checks:
+        verdict = "yes" if c["passes"] else "no"
+        lines.append(
+            f"- {c['config']} vs {c['reference']}, {c['metric']}: lower by {c['gain']:+.3f} "
+            f"(needs > 2·max std = {c['twice_max_std']:.3f}): {verdict}"
+        )
+    return "\n".join(lines)
+
+
 def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("ablations", nargs="+", type=Path, help="configs/ablation/*.yaml files")
@@ -159,7 +295,16 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--timing-shape", type=int, nargs=3, default=None, metavar=("T", "H", "W"),
                    help="clip for the time per frame (default: data.synthetic eval_frames, height, width)")
     p.add_argument("--dry-run", action="store_true", help="print each run's memory config and exit")
-    return p.parse_args(argv)
+    p.add_argument("--seeds", type=int, default=1,
+                   help="train each config with train.seed = 0..N-1 and report mean ± std (default: %(default)s)")
+    p.add_argument("--data-config", type=Path, default=None,
+                   help="a data config merged after the eval preset (an ablation's own data)")
+    p.add_argument("--reference", default="buffer_none",
+                   help="with --seeds: the config the others are compared with (default: %(default)s)")
+    args = p.parse_args(argv)
+    if args.seeds < 1:
+        p.error("--seeds must be >= 1")
+    return args
 
 
 def main(argv: Optional[Sequence[str]] = None) -> list[dict[str, Any]]:
@@ -168,26 +313,47 @@ def main(argv: Optional[Sequence[str]] = None) -> list[dict[str, Any]]:
     if missing:
         raise SystemExit(f"ablation config(s) not found: {missing}")
     out = args.out.resolve()
-    cfgs = [
-        compose_config(a, base=args.base, eval_config=args.eval_config, out_dir=out, steps=args.steps,
-                       overrides=args.overrides)
-        for a in args.ablations
-    ]
+    runs = []  # (ablation file, seed, config)
+    for a in args.ablations:
+        for seed in range(args.seeds):
+            seeded = args.seeds > 1
+            cfg = compose_config(
+                a, base=args.base, eval_config=args.eval_config, out_dir=out, steps=args.steps,
+                overrides=args.overrides, data_config=args.data_config,
+                extra=[f"train.seed={seed}"] if seeded else [],
+                name=f"{a.stem}_seed{seed}" if seeded else None,
+            )
+            runs.append((a, seed, cfg))
     if args.dry_run:
-        for cfg in cfgs:
-            print(f"# {cfg.run.name}\n{OmegaConf.to_yaml(cfg.model.memory)}")
+        for _, _, cfg in runs:
+            print(f"# {cfg.run.name} (train.seed={cfg.train.seed})\n{OmegaConf.to_yaml(cfg.model.memory)}")
         return []
     rows = []
-    for ablation, cfg in zip(args.ablations, cfgs):
+    for ablation, seed, cfg in runs:
         syn = cfg.data.synthetic
         shape = args.timing_shape or (syn.eval_frames, syn.height, syn.width)
         command = ["python", "scripts/ablate.py", str(ablation), "--steps", str(args.steps)]
+        command += ["--seeds", str(args.seeds)] if args.seeds > 1 else []
+        command += ["--data-config", str(args.data_config)] if args.data_config else []
         command += ["--set", *args.overrides] if args.overrides else []
-        rows.append(run_ablation(cfg, shape, command))
+        row = run_ablation(cfg, shape, command, timed=seed == 0)
+        row["config"] = ablation.stem
+        rows.append(row)
         out.mkdir(parents=True, exist_ok=True)
         (out / "ablation.json").write_text(json.dumps(rows, indent=2, default=str))
     zero = next((r["zero_tepe"] for r in rows if r.get("zero_tepe") is not None), None)
-    table = format_table(rows, zero)
+    if args.seeds == 1:
+        table = format_table(rows, zero)
+    else:
+        groups = group_seeds(rows)
+        checks = criterion(groups, args.reference)
+        table = format_seeded_table(groups, zero)
+        if checks:
+            table += "\n\n" + format_criterion(checks)
+        (out / "ablation_seeds.json").write_text(
+            json.dumps({"groups": groups, "criterion": checks, "steps": args.steps, "seeds": args.seeds},
+                       indent=2, default=str)
+        )
     (out / "ablation.md").write_text(table + "\n")
     print(table)
     print(f"\nwrote {out / 'ablation.md'} and {out / 'ablation.json'}")

@@ -1,0 +1,63 @@
+"""scripts/ablate.py --seeds: seeded run names, the data config's place, mean ± std, the criterion."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def ablate():
+    spec = importlib.util.spec_from_file_location("ablate_script_seeds", ROOT / "scripts" / "ablate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_data_config_is_merged_after_the_eval_preset(ablate, tmp_path):
+    data = tmp_path / "data.yaml"
+    data.write_text("data:\n  synthetic:\n    eval_frames: 11\n    degraded_prob: 0.5\n")
+    cfg = ablate.compose_config(
+        ROOT / "configs" / "ablation" / "buffer_ppm.yaml", base=ROOT / "configs" / "train" / "synthetic.yaml",
+        eval_config=ROOT / "configs" / "eval" / "synthetic.yaml", out_dir=tmp_path, steps=3,
+        data_config=data, extra=["train.seed=2"], name="buffer_ppm_seed2",
+    )
+    # the eval preset re-includes the default data config; the ablation's data still wins
+    assert cfg.data.synthetic.eval_frames == 11 and cfg.data.synthetic.degraded_prob == 0.5
+    assert cfg.train.seed == 2 and cfg.run.name == "buffer_ppm_seed2"
+
+
+def test_dry_run_names_one_run_per_seed(ablate, capsys):
+    ablate.main([str(ROOT / "configs" / "ablation" / "buffer_none.yaml"), "--seeds", "2", "--dry-run"])
+    text = capsys.readouterr().out
+    assert "# buffer_none_seed0 (train.seed=0)" in text and "# buffer_none_seed1 (train.seed=1)" in text
+
+
+def _row(config, seed, epe, tepe, deg):
+    return {"config": config, "seed": seed, "memory_eval": {"1/4": {"alpha": 0.1 * seed, "share": 0.0, "entropy": 0.5}},
+            "metrics": {"disp_epe_mean": epe, "disp_temp_epe_mean": tepe, "disp_epe_degraded_mean": deg},
+            "params_m": 1.0 if seed == 0 else None, "ms_per_frame": 10.0 if seed == 0 else None}
+
+
+def test_mean_std_groups_and_criterion(ablate):
+    assert ablate.mean_std([1.0, 2.0, 3.0]) == (2.0, 1.0)
+    assert ablate.mean_std([4.0]) == (4.0, 0.0)
+    rows = [_row("buffer_none", s, 2.0 + s, 1.0 + 0.01 * s, 3.0) for s in range(3)]
+    rows += [_row("buffer_ppm", s, 1.0, 0.9 + 0.01 * s, 2.9 + 0.1 * s) for s in range(3)]
+    groups = ablate.group_seeds(rows)
+    assert [g["config"] for g in groups] == ["buffer_none", "buffer_ppm"]
+    none, ppm = groups
+    assert none["stats"]["disp_epe_mean"] == (3.0, 1.0) and none["seeds"] == [0, 1, 2]
+    assert none["ms_per_frame"] == 10.0 and none["memory"]["1/4"]["alpha"] == pytest.approx((0.1, 0.1))
+    checks = {c["metric"]: c for c in ablate.criterion(groups, "buffer_none")}
+    # TEPE: 1.01 - 0.91 = 0.10 > 2 * 0.01; degraded EPE: 3.0 - 3.0 = 0 < 2 * 0.1
+    assert checks["TEPE"]["passes"] and checks["TEPE"]["gain"] == pytest.approx(0.10)
+    assert not checks["EPE deg."]["passes"] and checks["EPE deg."]["twice_max_std"] == pytest.approx(0.2)
+    assert ablate.criterion(groups, "missing") == []
+    table = ablate.format_seeded_table(groups, zero_tepe=0.4).splitlines()
+    assert table[0].startswith("| config | seeds | EPE | EPE deg. | TEPE | δt1px |")
+    assert table[2].startswith("| buffer_none | 3 | 3.000 ± 1.000 | 3.000 ± 0.000 | 1.010 ± 0.010 |")
+    assert table[-1].startswith("| zero prediction | – | – | – | 0.400 |")
+    assert "yes" in ablate.format_criterion(list(checks.values()))
