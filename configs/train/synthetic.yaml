@@ -7,9 +7,10 @@ base: [../model/ppmstereo_tiny.yaml, ../data/synthetic.yaml]
 run:
   name: synthetic_tiny
 
-# Measured: ~0.8 s per step (batch 2, 64x128, 5 frames, N=4) on 2 idle CPU cores and ~5 s per
-# validation of 4 sequences, so 1000 steps take ~14 min. lr 1e-3 (not the paper's 3e-4): at
-# 200-400 steps it reached a clearly lower validation EPE than 3e-4 on this tiny model.
+# Measured with the rebuilt (released-network) tiny preset: 2.0-2.4 s per step (batch 2, 64x128,
+# 5 frames, N=4) on 2 idle CPU cores over the first 40 steps, so 1000 steps take ~35 min (the
+# previous network took 0.8 s). lr 1e-3 (not the paper's 3e-4): at 200-400 steps it reached a
+# clearly lower validation EPE than 3e-4 on the previous tiny model.
 train:
   steps: 1000
   batch_size: 2
