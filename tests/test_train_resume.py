@@ -1,7 +1,12 @@
 """SIGKILL during training, rerun the same command: the final weights match an uninterrupted run.
 
-Both runs go through ``train.py`` in subprocesses with identical environments (one thread), so the
-comparison is bit for bit.
+Both runs go through ``train.py`` in subprocesses with identical environments, bit for bit, at
+2 threads (this machine's default): with more than one thread the backward of the memory
+read-out's frame gather (``index_put_`` with accumulation) adds with parallel atomics unless
+deterministic algorithms are on, and the weights then differ by ~1e-4 after a few steps. The
+clip shape is chosen so that this op runs in parallel (one clip of 3 frames per step: >= 32768
+accumulated elements at 1/4 scale, and the two threads' chunks pick the same frames); at one
+thread, or with batches whose chunks fall on different clips, it would pass either way.
 """
 
 import os
@@ -20,10 +25,10 @@ STEPS = 8
 ARGS = [
     "data.synthetic.height=32",
     "data.synthetic.width=64",
-    "data.synthetic.num_frames=2",
-    "data.synthetic.num_train=5",  # 5 clips, batch 2: the run crosses epoch boundaries
+    "data.synthetic.num_frames=3",
+    "data.synthetic.num_train=5",  # 5 clips, batch 1: the run crosses an epoch boundary
     "model.train_iters=2",
-    "train.batch_size=2",
+    "train.batch_size=1",
     f"train.steps={STEPS}",
     "train.save_every=2",
     "train.keep_last=1",
@@ -34,8 +39,11 @@ ARGS = [
 ]
 
 
+THREADS = "2"
+
+
 def _env() -> dict:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    return {**os.environ, "OMP_NUM_THREADS": THREADS, "MKL_NUM_THREADS": THREADS}
 
 
 def _command(run_dir: Path, name: str) -> list[str]:
