@@ -21,27 +21,35 @@ from __future__ import annotations
 
 from typing import Optional
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 
-def conv3d(x: Tensor, weight: Tensor, bias: Optional[Tensor], padding: tuple[int, int, int]) -> Tensor:
-    """``F.conv3d(x, weight, bias, padding=padding)`` (stride 1, 'same' size) through 2-D convs.
+def conv3d(
+    x: Tensor, weight: Tensor, bias: Optional[Tensor], padding: tuple[int, int, int], groups: int = 1
+) -> Tensor:
+    """``F.conv3d(x, weight, bias, padding=padding, groups=groups)`` (stride 1, 'same' size)
+    through 2-D convs.
 
-    x: (B, C_in, T, h, w); weight: (C_out, C_in, kt, kh, kw) with odd sizes and padding k // 2.
-    Returns (B, C_out, T, h, w).
+    x: (B, C_in, T, h, w); weight: (C_out, C_in / groups, kt, kh, kw) with odd sizes and padding
+    k // 2. Returns (B, C_out, T, h, w).
     """
     b, c, t, h, w = x.shape
     kt, kh, kw = weight.shape[2:]
     if tuple(padding) != (kt // 2, kh // 2, kw // 2) or not (kt % 2 and kh % 2 and kw % 2):
-        return F.conv3d(x, weight, bias, padding=padding)  # not a 'same' conv: no shortcut
+        return F.conv3d(x, weight, bias, padding=padding, groups=groups)  # not 'same': no shortcut
     x = x.contiguous()
     if kt == 1 and kh == 1:
-        y = F.conv2d(x.view(b, c, t * h, w), weight[:, :, 0].contiguous(), bias, padding=(0, kw // 2))
+        y = F.conv2d(x.view(b, c, t * h, w), weight[:, :, 0].contiguous(), bias, padding=(0, kw // 2), groups=groups)
         return y.view(b, -1, t, h, w)
     if kh == 1 and kw == 1:
-        y = F.conv2d(x.view(b, c, t, h * w), weight[..., 0].contiguous(), bias, padding=(kt // 2, 0))
+        y = F.conv2d(x.view(b, c, t, h * w), weight[..., 0].contiguous(), bias, padding=(kt // 2, 0), groups=groups)
         return y.view(b, -1, t, h, w)
+    if groups > 1:  # the kt taps as extra output channels would mix the groups: one group at a time
+        xs, ws = x.chunk(groups, dim=1), weight.chunk(groups, dim=0)
+        bs = bias.chunk(groups) if bias is not None else [None] * groups
+        return torch.cat([_conv3d_by_frames(*args) for args in zip(xs, ws, bs)], dim=1)
     return _conv3d_by_frames(x, weight, bias)
 
 
@@ -71,4 +79,4 @@ class Conv3d(nn.Conv3d):
     """``nn.Conv3d`` (same parameters, same state-dict names) computed by :func:`conv3d`."""
 
     def forward(self, x: Tensor) -> Tensor:
-        return conv3d(x, self.weight, self.bias, self.padding)  # type: ignore[arg-type]
+        return conv3d(x, self.weight, self.bias, self.padding, self.groups)  # type: ignore[arg-type]

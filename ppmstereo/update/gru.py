@@ -27,20 +27,16 @@ def _conv(axis: str, in_channels: int, out_channels: int, kernel: int) -> Conv3d
     return Conv3d(in_channels, out_channels, size, padding=tuple(s // 2 for s in size))
 
 
-def _part(conv: Conv3d, start: int, stop: int, x: Tensor, bias: bool) -> Tensor:
-    """The share of ``conv`` computed from input channels [start, stop) only: conv_{part}(x)."""
-    w = conv.weight[:, start:stop]
-    return conv3d(x, w, conv.bias if bias else None, conv.padding)
-
-
 class AxisGRU(nn.Module):
     """One ConvGRU update along one axis.
 
     The first conv of each gate is linear in ``[h, x]``, so it is computed as
     ``conv_h(h) + conv_x(x)``: no concatenated copy, and the share of a *static* leading part of
     x (the context ``inp``, unchanged over the iterations of a scale) can be computed once per
-    scale (:meth:`static_share`) and reused. Parameters keep the released layout (one conv over
-    ``[h, x]`` per gate).
+    scale (:meth:`static_share`) and reused. The gates are fused where they read the same input
+    with the same kernel: one conv gives the h-shares of z and r, one the x-shares of z, r (and
+    q, when its kernel is the same), one grouped conv the second layers of two-layer z and r.
+    Parameters keep the released layout (one conv over ``[h, x]`` per gate).
 
     Args:
         axis: one of ``AXES``.
@@ -66,38 +62,59 @@ class AxisGRU(nn.Module):
         self.r = gate()
         self.q = _conv(axis, c, hidden_dim, kernels[-1])
         self.hidden_dim = hidden_dim
+        self.two_layer = len(kernels) == 2
+        self.fuse_q = kernels[0] == kernels[-1]  # q's x-share joins z's and r's
 
     def _first(self, gate: nn.Module) -> Conv3d:
         return gate[0] if isinstance(gate, nn.Sequential) else gate
 
-    def static_share(self, s: Tensor) -> list[Tensor]:
-        """The z, r, q first-conv shares (biases included) of the leading input channels ``s``.
+    def _x_weights(self, start: int) -> tuple[Tensor, Tensor]:
+        """Weights and biases of the x-share convs on input channels [start, ...): z, r (and q)."""
+        convs = [self._first(self.z), self._first(self.r)] + ([self.q] if self.fuse_q else [])
+        return torch.cat([c.weight[:, start:] for c in convs]), torch.cat([c.bias for c in convs])
+
+    def _x_share(self, x: Tensor, start: int, stop: int, bias: bool) -> tuple[Tensor, Optional[Tensor]]:
+        """The first-conv shares of input channels [start, stop) held by ``x``: (zr, q)."""
+        weight, b = self._x_weights(start)
+        pad = self._first(self.z).padding
+        y = conv3d(x, weight[:, : stop - start], b if bias else None, pad)  # type: ignore[arg-type]
+        hd = self.hidden_dim
+        if self.fuse_q:
+            return y[:, : 2 * hd], y[:, 2 * hd:]
+        q = self.q
+        return y, conv3d(x, q.weight[:, start:stop], q.bias if bias else None, q.padding)  # type: ignore[arg-type]
+
+    def static_share(self, s: Tensor) -> tuple[Tensor, Tensor]:
+        """The (zr, q) first-conv shares (biases included) of the leading input channels ``s``.
 
         s: (B, C_s, T, h, w), the first C_s channels of every later x.
         """
-        hd, cs = self.hidden_dim, s.shape[1]
-        return [_part(self._first(g), hd, hd + cs, s, bias=True) for g in (self.z, self.r, self.q)]
+        hd = self.hidden_dim
+        return self._x_share(s, hd, hd + s.shape[1], bias=True)
 
-    def _gate(self, gate: nn.Module, h: Tensor, x: Tensor, share: Optional[Tensor]) -> Tensor:
-        conv = self._first(gate)
-        start = conv.in_channels - x.shape[1]  # x holds the last input channels
-        y = _part(conv, 0, self.hidden_dim, h, bias=share is None) + _part(conv, start, conv.in_channels, x, bias=False)
-        if share is not None:
-            y = y + share
-        if isinstance(gate, nn.Sequential):
-            y = gate[2](gate[1](y))
-        return y
-
-    def forward(self, h: Tensor, x: Tensor, static: Optional[list[Tensor]] = None) -> Tensor:
+    def forward(self, h: Tensor, x: Tensor, static: Optional[tuple[Tensor, Tensor]] = None) -> Tensor:
         """h (B, hidden, T, h, w), x (B, input, T, h, w) -> new h.
 
         With ``static`` (from :meth:`static_share`), x holds only the channels after the static ones.
         """
-        zs, rs, qs = static if static is not None else (None, None, None)
-        z = torch.sigmoid(self._gate(self.z, h, x, zs))
-        r = torch.sigmoid(self._gate(self.r, h, x, rs))
-        q = torch.tanh(self._gate(self.q, r * h, x, qs))
-        return (1 - z) * h + z * q
+        hd = self.hidden_dim
+        fz, fr, q = self._first(self.z), self._first(self.r), self.q
+        start = fz.in_channels - x.shape[1]  # x holds the last input channels
+        x_zr, x_q = self._x_share(x, start, fz.in_channels, bias=static is None)
+        w_h = torch.cat([fz.weight[:, :hd], fr.weight[:, :hd]])
+        zr = conv3d(h, w_h, None, fz.padding) + x_zr  # type: ignore[arg-type]
+        if static is not None:
+            zr = zr + static[0]
+            x_q = x_q + static[1]
+        if self.two_layer:
+            second = [self.z[2], self.r[2]]
+            zr = conv3d(
+                self.z[1](zr), torch.cat([c.weight for c in second]), torch.cat([c.bias for c in second]),
+                second[0].padding, groups=2,  # type: ignore[arg-type]
+            )
+        z, r = torch.sigmoid(zr).split(hd, dim=1)
+        cand = torch.tanh(conv3d(r * h, q.weight[:, :hd], None, q.padding) + x_q)  # type: ignore[arg-type]
+        return h + z * (cand - h)  # = (1 - z) h + z q
 
 
 class SeparableConvGRU3D(nn.Module):
@@ -118,11 +135,11 @@ class SeparableConvGRU3D(nn.Module):
         self.temporal = AxisGRU("temporal", hidden_dim, input_dim, (temporal,))
         self.hidden_dim, self.input_dim = hidden_dim, input_dim
 
-    def static_share(self, s: Tensor) -> list[list[Tensor]]:
+    def static_share(self, s: Tensor) -> list[tuple[Tensor, Tensor]]:
         """Per-axis gate shares of a static leading part ``s`` (B, C_s, T, h, w) of the input."""
         return [step.static_share(s) for step in (self.horizontal, self.vertical, self.temporal)]
 
-    def forward(self, h: Tensor, x: Tensor, static: Optional[list[list[Tensor]]] = None,
+    def forward(self, h: Tensor, x: Tensor, static: Optional[list[tuple[Tensor, Tensor]]] = None,
                 static_channels: int = 0) -> Tensor:
         """h (B, hidden_dim, T, h, w), x (B, input_dim - static_channels, T, h, w) -> new h.
 
