@@ -103,6 +103,7 @@ class MemoryConfig:
     qk_init: str = "default"  # default (PyTorch conv init, q and k independent) | tied (k rows = q rows)
     qk_init_gain: float = 1.0  # factor on the initial to_qk weights (logits scale with its square)
     pe_init_std: float = 0.02  # std of the learned temporal PE table at init
+    v_init: str = "default"  # default (PyTorch conv init) | identity (to_v = I: v = F_cost at init)
     seed: int = 0  # for policy=random
     usage_ema: float = 0.8  # rmem relevance smoothing
     ucb_c: float = 1.5  # rmem exploration constant

@@ -31,6 +31,26 @@ def test_tied_copies_q_rows_onto_k_rows_and_gain_scales():
         make(qk_init_gain=0.0)
 
 
+def test_identity_v_init_makes_v_equal_f_cost():
+    for policy in ("ppm", "none"):  # none keeps to_v for the confidence head: same init
+        mem = make(policy=policy, v_init="identity")
+        f_cost = torch.randn(2, 3, VAL, 4, 5)
+        torch.testing.assert_close(mem.values(f_cost), f_cost)
+        assert not torch.allclose(make(policy=policy).values(f_cost), f_cost)
+    from ppmstereo.memory import init_v
+
+    with pytest.raises(ValueError, match="square"):
+        init_v(torch.zeros(4, 3, 1, 1), "identity")
+    with pytest.raises(ValueError, match="v_init"):
+        make(v_init="zeros")
+
+
+def test_init_options_draw_the_same_random_numbers():
+    """Changing an init never shifts the other modules' random draws (same weights elsewhere)."""
+    a, b = make(), make(v_init="identity", qk_init="tied", qk_init_gain=2.0)
+    torch.testing.assert_close(a.pe.table, b.pe.table)
+
+
 def test_pe_init_std_key():
     assert make(pe_init_std=0.0).pe.table.abs().max() == 0
     assert make(pe_init_std=1.0).pe.table.std() > 0.5
@@ -56,6 +76,7 @@ def test_tied_gain_makes_the_attention_non_uniform_at_init():
 def test_presets_keep_or_set_the_init():
     official = load_config("configs/model/ppmstereo_official.yaml").model.memory
     assert official.qk_init == "default" and official.qk_init_gain == 1.0 and official.pe_init_std == 0.02
+    assert official.v_init == "default"
     for name in ("ppmstereo", "ppmstereo_tiny"):
         mem = load_config(f"configs/model/{name}.yaml").model.memory
         assert mem.qk_init in ("default", "tied") and mem.qk_init_gain > 0

@@ -13,6 +13,7 @@ model:
     softmax_scale: official  # constant c^-1/2 * log_12000(2c)
     qk_init: default         # PyTorch's conv init as released (our init options are not inherited)
     qk_init_gain: 1.0
+    v_init: default
 loss:
   gamma_mode: official       # gamma' = 0.9^(15/(N-1))
   conf_target: official      # exp(-0.9|e|/7) + 0.01, not detached

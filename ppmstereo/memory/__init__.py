@@ -28,7 +28,7 @@ from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selecti
 from .play import WEIGHT_MODES, LearnedTemporalPE, SinusoidTemporalPE
 from .policies import FullSelector, PPMSelector, RandomSelector
 from .qam import REDUNDANCIES, SIMILARITIES, official_softmax_scale
-from .readout import QK_INITS, AttentionMemory, NoMemory, attend, init_qk
+from .readout import QK_INITS, V_INITS, AttentionMemory, NoMemory, attend, init_qk, init_v
 
 POLICIES = ("none", "full", "memflow", "latest", "random", "xmem", "rmem", "ppm")
 PE_KINDS = ("learned", "sinusoid")
@@ -83,7 +83,7 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
     """
     policy = _choice("policy", cfg.policy, POLICIES)
     if policy == "none":
-        return NoMemory(context_dim, value_dim, with_values=with_values)
+        return NoMemory(context_dim, value_dim, with_values=with_values, v_init=_choice("v_init", cfg.v_init, V_INITS))
     selector = build_selector(cfg)
     pe = None
     if cfg.play and cfg.use_pe:
@@ -105,6 +105,7 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
         softmax_scale=scale,
         qk_init=_choice("qk_init", cfg.qk_init, QK_INITS),
         qk_init_gain=cfg.qk_init_gain,
+        v_init=_choice("v_init", cfg.v_init, V_INITS),
     )
 
 
@@ -130,5 +131,6 @@ __all__ = [
     "attend",
     "build_memory",
     "init_qk",
+    "init_v",
     "build_selector",
 ]

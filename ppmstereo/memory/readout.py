@@ -68,6 +68,7 @@ def attend(
 
 
 QK_INITS = ("default", "tied")
+V_INITS = ("default", "identity")
 
 
 @torch.no_grad()
@@ -84,6 +85,20 @@ def init_qk(weight: Tensor, mode: str = "default", gain: float = 1.0) -> Tensor:
         weight[d:] = weight[:d]
     if gain != 1.0:
         weight.mul_(gain)
+    return weight
+
+
+@torch.no_grad()
+def init_v(weight: Tensor, mode: str = "default") -> Tensor:
+    """Initialise the (C, C, 1, 1) ``to_v`` weight in place: ``default`` keeps the conv's own init,
+    ``identity`` sets v = F_cost (so the read-out starts as an attention-weighted average of the
+    picked frames' cost features, in F_cost's own coordinates). Returns ``weight``."""
+    if mode not in V_INITS:
+        raise ValueError(f"v_init must be one of {V_INITS}, got {mode!r}")
+    if mode == "identity":
+        if weight.shape[0] != weight.shape[1] or weight.shape[2:] != (1, 1):
+            raise ValueError(f"identity v_init needs a square 1x1 weight, got {tuple(weight.shape)}")
+        weight.copy_(torch.eye(weight.shape[0], dtype=weight.dtype)[..., None, None])
     return weight
 
 
@@ -112,13 +127,14 @@ class NoMemory(_ProjectedValues):
     that the confidence head sees the same input as with memory; DynamicStereo has neither.
     """
 
-    def __init__(self, context_dim: int, value_dim: int, with_values: bool = True) -> None:
+    def __init__(self, context_dim: int, value_dim: int, with_values: bool = True, v_init: str = "default") -> None:
         super().__init__()
         self.value_dim = value_dim
         self.out_channels = value_dim
         self.qk_dim = context_dim
         if with_values:
             self.to_v = nn.Conv2d(value_dim, value_dim, 1, bias=False)
+            init_v(self.to_v.weight, v_init)  # as with memory: the confidence head sees the same v
 
     def prepare(self, inp: Tensor) -> MemoryKeys:
         check_video("inp", inp)
@@ -154,8 +170,10 @@ class AttentionMemory(_ProjectedValues):
             similarity of the context features (positive semi-definite) instead of a random
             bilinear form; the two halves then train independently.
         qk_init_gain: factor on the initial ``to_qk`` weights (ours; 1 = the default scale). The
-            logits scale with its square: at 1 on the tiny preset they have a std of ~0.01 and
+            the logits scale with its square: at 1 on the tiny preset they have a std of ~0.01 and
             the attention is uniform (entropy / log #keys = 0.99998, issue 9).
+        v_init: initialisation of ``to_v`` (ours): ``default`` (PyTorch's conv init, released) or
+            ``identity`` (v = F_cost at the start).
     """
 
     def __init__(
@@ -170,6 +188,7 @@ class AttentionMemory(_ProjectedValues):
         softmax_scale: Optional[float] = None,
         qk_init: str = "default",
         qk_init_gain: float = 1.0,
+        v_init: str = "default",
     ) -> None:
         super().__init__()
         if qk_init not in QK_INITS:
@@ -186,6 +205,7 @@ class AttentionMemory(_ProjectedValues):
         self.to_qk = nn.Conv2d(context_dim, 2 * qk_dim, 1, bias=False)  # released: no bias
         init_qk(self.to_qk.weight, qk_init, qk_init_gain)
         self.to_v = nn.Conv2d(value_dim, value_dim, 1, bias=False)
+        init_v(self.to_v.weight, v_init)
         self.pe = pe
         # The residual gate starts closed (released code: `beta = zeros(1)`).
         self.alpha = nn.Parameter(torch.zeros(1))
