@@ -252,6 +252,7 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda
     find_unused_parameters: bool = False  # DDP: needed only if some parameters get no gradient
     deterministic: bool = False  # deterministic kernels on CUDA as well (CPU training always uses them)
+    flush_denormal: bool = True  # CPU: flush denormal floats to zero (2x faster steps; ppmstereo/runtime.py)
 
 
 @dataclass
@@ -272,6 +273,7 @@ class EvalConfig:
     inference: str = "windowed"  # windowed (DESIGN.md §5) | streaming (carry memory across windows)
     save_predictions: bool = False  # write predictions/<sequence>.npy (always for data without GT)
     memory_stats: bool = True  # windowed: record alpha, attention entropy, share, picks (result_eval.json)
+    flush_denormal: bool = True  # CPU: flush denormal floats to zero (ppmstereo/runtime.py)
 
 
 @dataclass

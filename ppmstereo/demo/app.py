@@ -30,6 +30,7 @@ from ppmstereo.demo.runner import MODES, predict_video, processing_size
 from ppmstereo.demo.visualize import write_video
 from ppmstereo.demo.weights import SYNTHETIC_NOTE, load_model, newest_checkpoint
 from ppmstereo.evaluation.inference import AMP_MODES
+from ppmstereo.runtime import flush_denormals
 
 SYNTHETIC_FRAMES = 30
 
@@ -126,8 +127,16 @@ def _say(message: str) -> None:
 
 
 def run(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
-    """Run the demo; returns the ``meta.json`` content. Raises :class:`DemoError` on bad input."""
+    """Run the demo; returns the ``meta.json`` content. Raises :class:`DemoError` on bad input.
+
+    CPU denormals are flushed to zero while it runs (ppmstereo/runtime.py).
+    """
     args = build_parser().parse_args(argv)
+    with flush_denormals():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> dict[str, Any]:
     if args.save_ply and not args.calib:
         raise DemoError("--save-ply needs --calib FILE (intrinsics and baseline)")
     source = _source(args)  # input errors before the (slower) model load

@@ -46,6 +46,7 @@ from ppmstereo.evaluation.metrics import (
     zero_prediction_metrics,
 )
 from ppmstereo.evaluation.sgbm import SGBMBaseline
+from ppmstereo.runtime import flush_denormals
 
 METHODS = ("model", "sgbm", "sgbm_plain", "zero")
 BASELINES = ("sgbm", "sgbm_plain")
@@ -410,6 +411,11 @@ def run_evaluation(cfg: DictConfig, dataset: Any = None) -> dict[str, Any]:
         ``output_dir``, ``method``, ``checkpoint``, ``columns``, ``protocol``.
     """
     validate_eval_config(cfg)
+    with flush_denormals(cfg.eval.flush_denormal):  # CPU speed, ppmstereo/runtime.py
+        return _run_evaluation(cfg, dataset)
+
+
+def _run_evaluation(cfg: DictConfig, dataset: Any) -> dict[str, Any]:
     ev = cfg.eval
     checkpoint = resolve_checkpoint(cfg) if ev.method == "model" else None
     device = resolve_device(ev.device)

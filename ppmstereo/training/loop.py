@@ -34,6 +34,7 @@ from ppmstereo.checkpoint import (
     save_checkpoint,
     unwrap_model,
 )
+from ppmstereo.runtime import flush_denormals
 from ppmstereo.training.checkpoint import capture_rng_state, restore_rng_state
 from ppmstereo.training.distributed import (
     DistInfo,
@@ -599,7 +600,16 @@ def restore_determinism(previous: tuple[bool, bool, bool]) -> None:
 
 
 def run_training(cfg: DictConfig, command: Optional[list[str]] = None) -> Path:
-    """Train (or resume) the run ``<run.dir>/<run.name>`` to ``train.steps``; return its dir."""
+    """Train (or resume) the run ``<run.dir>/<run.name>`` to ``train.steps``; return its dir.
+
+    On CPU denormals are flushed to zero unless ``train.flush_denormal=false`` (a trained
+    network's steps otherwise take about twice as long, ppmstereo/runtime.py).
+    """
+    with flush_denormals(cfg.train.flush_denormal):
+        return _run_training(cfg, command)
+
+
+def _run_training(cfg: DictConfig, command: Optional[list[str]]) -> Path:
     info = init_distributed(cfg.train.device, cfg.train.ddp_backend)
     tr: Optional[Trainer] = None
     previous = configure_determinism(cfg, info.device)
