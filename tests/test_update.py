@@ -67,6 +67,29 @@ def test_axis_gru_is_the_textbook_gru_for_1x1_kernels():
     assert isinstance(two.z, torch.nn.Sequential) and two.q.kernel_size == (1, 1, 3)
 
 
+def _reference_gate(gate, hx):
+    """A gate as the release computes it: F.conv3d on the concatenated [h, x] (GELU between)."""
+    layers = list(gate) if isinstance(gate, torch.nn.Sequential) else [gate]
+    y = hx
+    for layer in layers:
+        y = F.conv3d(y, layer.weight, layer.bias, padding=layer.padding) if hasattr(layer, "weight") else layer(y)
+    return y
+
+
+@pytest.mark.parametrize("axis,kernels", [("horizontal", (5, 3)), ("horizontal", (5,)), ("vertical", (3,)),
+                                          ("temporal", (3,)), ("horizontal", (3, 3))])
+def test_fused_gru_gates_equal_the_released_formula(axis, kernels):
+    """One conv for the h-shares of z and r, one for the x-shares, a grouped one for two-layer
+    second convs: the same as three separate gates on cat([h, x]) (F.conv3d, no shortcut)."""
+    torch.manual_seed(0)
+    gru = AxisGRU(axis, 4, 5, kernels)
+    h, x = torch.randn(2, 4, 3, 5, 6), torch.randn(2, 5, 3, 5, 6)
+    hx = torch.cat([h, x], 1)
+    z, r = torch.sigmoid(_reference_gate(gru.z, hx)), torch.sigmoid(_reference_gate(gru.r, hx))
+    q = torch.tanh(_reference_gate(gru.q, torch.cat([r * h, x], 1)))
+    torch.testing.assert_close(gru(h, x), (1 - z) * h + z * q, rtol=1e-5, atol=1e-6)
+
+
 def test_gru_receptive_field_per_axis():
     torch.manual_seed(0)
     gru = SeparableConvGRU3D(4, 3, horizontal=(3,), vertical=3, temporal=3)
@@ -110,6 +133,11 @@ def test_convex_upsampling(temporal):
     flow = torch.randn(b, 2, t, h, w)
     out = up(flow, mask.view(b, -1, t, h, w), f)
     torch.testing.assert_close(out, f * flow.repeat_interleave(f, -1).repeat_interleave(f, -2))
+    # A frame-major mask (ConvexMask's 2-D layout, a transposed view) gives the same result.
+    m = torch.randn(b, taps * f * f, t, h, w)
+    frame_major = m.transpose(1, 2).contiguous().transpose(1, 2)
+    assert not frame_major.is_contiguous()
+    torch.testing.assert_close(up(flow, frame_major, f), up(flow, m, f), rtol=0, atol=0)
 
 
 def test_resize_flow_and_video_layout():

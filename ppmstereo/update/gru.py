@@ -73,7 +73,7 @@ class AxisGRU(nn.Module):
         convs = [self._first(self.z), self._first(self.r)] + ([self.q] if self.fuse_q else [])
         return torch.cat([c.weight[:, start:] for c in convs]), torch.cat([c.bias for c in convs])
 
-    def _x_share(self, x: Tensor, start: int, stop: int, bias: bool) -> tuple[Tensor, Optional[Tensor]]:
+    def _x_share(self, x: Tensor, start: int, stop: int, bias: bool) -> tuple[Tensor, Tensor]:
         """The first-conv shares of input channels [start, stop) held by ``x``: (zr, q)."""
         weight, b = self._x_weights(start)
         pad = self._first(self.z).padding
