@@ -22,7 +22,9 @@ initialisation and data order), into ``<out>/<ablation name>_seed<s>``, and repo
 synthetic data degraded on purpose, α of each scale at the end of training, and, against
 ``--reference`` (default ``buffer_none``), whether each config's mean is lower on TEPE and on the
 degraded-frame EPE by more than twice the larger of the two configs' seed standard deviations.
-Time per frame is measured once per config (seed 0).
+Time per frame is measured once per config (seed 0). ``--combine DIR ...`` trains nothing and
+makes one seeded table (and criterion) from the ``ablation.json`` of earlier ``--out`` dirs, e.g.
+of configs split over two processes that ran side by side.
 
 Columns follow the paper's Sintel tables: δ3px (% of pixels with EPE > 3), TEPE, δt1px and
 δt3px (% of temporal errors > 1 / 3 px), plus EPE so that TEPE is never read alone, and the
@@ -284,7 +286,7 @@ def format_criterion(checks: Sequence[dict[str, Any]]) -> str:
 
 def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("ablations", nargs="+", type=Path, help="configs/ablation/*.yaml files")
+    p.add_argument("ablations", nargs="*", type=Path, help="configs/ablation/*.yaml files")
     p.add_argument("--base", type=Path, default=DEFAULT_BASE, help="training preset (default: %(default)s)")
     p.add_argument("--eval-config", type=Path, default=DEFAULT_EVAL,
                    help="evaluation preset merged after the ablation (default: %(default)s)")
@@ -301,14 +303,60 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                    help="a data config merged after the eval preset (an ablation's own data)")
     p.add_argument("--reference", default="buffer_none",
                    help="with --seeds: the config the others are compared with (default: %(default)s)")
+    p.add_argument("--combine", nargs="+", type=Path, default=None, metavar="DIR",
+                   help="train nothing: one seeded table from the ablation.json of earlier --out dirs "
+                        "(e.g. runs split over two processes), written to --out")
     args = p.parse_args(argv)
     if args.seeds < 1:
         p.error("--seeds must be >= 1")
+    if not args.ablations and not args.combine:
+        p.error("give ablation configs, or --combine DIR ...")
     return args
+
+
+def combine_runs(dirs: Sequence[Path]) -> list[dict[str, Any]]:
+    """The rows of ``<dir>/ablation.json`` for every dir, in order (a missing file is an error)."""
+    rows: list[dict[str, Any]] = []
+    for d in dirs:
+        path = d / "ablation.json"
+        if not path.is_file():
+            raise SystemExit(f"--combine: {path} not found (an --out dir of an earlier ablate.py run)")
+        rows += json.loads(path.read_text())
+    return rows
+
+
+def write_report(rows: Sequence[dict[str, Any]], out: Path, seeded: bool, reference: str,
+                 steps: Optional[int], seeds: Optional[int]) -> str:
+    """The markdown table (mean ± std and the criterion when ``seeded``) into ``out``; returns it."""
+    zero = next((r["zero_tepe"] for r in rows if r.get("zero_tepe") is not None), None)
+    out.mkdir(parents=True, exist_ok=True)
+    if not seeded:
+        table = format_table(rows, zero)
+    else:
+        groups = group_seeds(rows)
+        checks = criterion(groups, reference)
+        table = format_seeded_table(groups, zero)
+        if checks:
+            table += "\n\n" + format_criterion(checks)
+        (out / "ablation_seeds.json").write_text(
+            json.dumps({"groups": groups, "criterion": checks, "steps": steps, "seeds": seeds},
+                       indent=2, default=str)
+        )
+    (out / "ablation.md").write_text(table + "\n")
+    return table
 
 
 def main(argv: Optional[Sequence[str]] = None) -> list[dict[str, Any]]:
     args = parse_args(argv)
+    if args.combine:
+        rows = combine_runs(args.combine)
+        steps = sorted({r.get("steps") for r in rows})
+        seeds = max(sum(1 for r in rows if r.get("config") == c) for c in {r.get("config") for r in rows})
+        table = write_report(rows, args.out.resolve(), True, args.reference,
+                             steps[0] if len(steps) == 1 else None, seeds)
+        print(table)
+        print(f"\nwrote {args.out.resolve() / 'ablation.md'}")
+        return rows
     missing = [str(a) for a in args.ablations if not a.is_file()]
     if missing:
         raise SystemExit(f"ablation config(s) not found: {missing}")
@@ -341,20 +389,7 @@ def main(argv: Optional[Sequence[str]] = None) -> list[dict[str, Any]]:
         rows.append(row)
         out.mkdir(parents=True, exist_ok=True)
         (out / "ablation.json").write_text(json.dumps(rows, indent=2, default=str))
-    zero = next((r["zero_tepe"] for r in rows if r.get("zero_tepe") is not None), None)
-    if args.seeds == 1:
-        table = format_table(rows, zero)
-    else:
-        groups = group_seeds(rows)
-        checks = criterion(groups, args.reference)
-        table = format_seeded_table(groups, zero)
-        if checks:
-            table += "\n\n" + format_criterion(checks)
-        (out / "ablation_seeds.json").write_text(
-            json.dumps({"groups": groups, "criterion": checks, "steps": args.steps, "seeds": args.seeds},
-                       indent=2, default=str)
-        )
-    (out / "ablation.md").write_text(table + "\n")
+    table = write_report(rows, out, args.seeds > 1, args.reference, args.steps, args.seeds)
     print(table)
     print(f"\nwrote {out / 'ablation.md'} and {out / 'ablation.json'}")
     return rows

@@ -61,3 +61,25 @@ def test_mean_std_groups_and_criterion(ablate):
     assert table[2].startswith("| buffer_none | 3 | 3.000 ± 1.000 | 3.000 ± 0.000 | 1.010 ± 0.010 |")
     assert table[-1].startswith("| zero prediction | – | – | – | 0.400 |")
     assert "yes" in ablate.format_criterion(list(checks.values()))
+
+
+def test_combine_merges_runs_split_over_processes(ablate, tmp_path, capsys):
+    import json
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    (a / "ablation.json").write_text(json.dumps(
+        [{**_row("buffer_none", s, 2.0, 1.0 + 0.01 * s, 3.0), "steps": 5} for s in range(3)]))
+    (b / "ablation.json").write_text(json.dumps(
+        [{**_row("buffer_ppm", s, 1.0, 0.9 + 0.01 * s, 2.9), "steps": 5} for s in range(3)]))
+    rows = ablate.main(["--combine", str(a), str(b), "--out", str(tmp_path / "all")])
+    assert [r["config"] for r in rows] == ["buffer_none"] * 3 + ["buffer_ppm"] * 3
+    report = json.loads((tmp_path / "all" / "ablation_seeds.json").read_text())
+    assert report["seeds"] == 3 and report["steps"] == 5
+    assert {c["metric"]: c["passes"] for c in report["criterion"]} == {"TEPE": True, "EPE deg.": True}
+    assert "| buffer_ppm | 3 |" in (tmp_path / "all" / "ablation.md").read_text()
+    assert "buffer_ppm vs buffer_none, TEPE" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="not found"):
+        ablate.main(["--combine", str(tmp_path / "missing"), "--out", str(tmp_path / "x")])
+    with pytest.raises(SystemExit):
+        ablate.main([])  # neither configs nor --combine: a usage error

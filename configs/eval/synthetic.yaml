@@ -6,6 +6,11 @@ base: [../data/synthetic.yaml]
 
 eval:
   name: synthetic
+  # The paper tests with N = 20, twice the N = 10 it trains with; the tiny preset trains with
+  # N = 4, so the embedded default tests with twice that (its model.test_iters): at N = 20 the
+  # tiny model took 20 s per 24-frame test clip on 2 CPU cores, over 5 minutes for the split.
+  # The real-data presets keep N = 20; eval.iters=20 gives the paper's count here too.
+  iters: 8
 data:
   test:
     - {name: synthetic, split: test, sample_len: -1}

@@ -5,7 +5,8 @@ base: [ppmstereo.yaml]
 model:
   hidden_dim: 32
   context_dim: 32
-  train_iters: 4           # 2 at 1/16, 2 at 1/8, 4 at 1/4
+  train_iters: 4           # 2 at 1/16, 2 at 1/8, 4 at 1/4. Trained with 3 (1 at the coarse scales),
+                           # a 300-step model's EPE (4 test clips) went from 3.6 px at N = 3 to 21 at N = 8, 63 at 20
   test_iters: 8
   encoder:
     feature_dim: 64
@@ -30,3 +31,10 @@ model:
     conf_hidden: 32
   memory:
     qk_dim: 32
+    # Ours (issue 9; scripts/probe_memory_init.py): with PyTorch's default conv init the read-out
+    # attention is uniform at init (entropy/log #keys = 1.0000, logit std 0.01), i.e. a constant.
+    # Tied q/k rows at 10x make the logits a context similarity (entropy 0.43-0.81, logit std
+    # 1.3-2.3), and v = F_cost makes the read-out an average of the picked frames' cost features.
+    qk_init: tied
+    qk_init_gain: 10.0
+    v_init: identity

@@ -7,12 +7,13 @@ base: [../model/ppmstereo_tiny.yaml, ../data/synthetic.yaml]
 run:
   name: synthetic_tiny
 
-# Measured with the rebuilt (released-network) tiny preset: 2.0-2.4 s per step (batch 2, 64x128,
-# 5 frames, N=4) on 2 idle CPU cores over the first 40 steps, so 1000 steps take ~35 min (the
-# previous network took 0.8 s). lr 1e-3 (not the paper's 3e-4): at 200-400 steps it reached a
-# clearly lower validation EPE than 3e-4 on the previous tiny model.
+# 450 steps of batch 2 (900 clips of 5 frames, 64x128) so that the run fits in 15 minutes on 2
+# CPU cores: the rebuilt tiny preset takes 1.2-1.8 s a step there (the range is this machine's
+# drift, not the model); see the README's quick start for the measured run. lr 1e-3 (not the
+# paper's 3e-4): at 200-400 steps it reached a clearly lower validation EPE than 3e-4 on the
+# previous tiny model.
 train:
-  steps: 1000
+  steps: 450
   batch_size: 2
   lr: 1.0e-3
   pct_start: 0.05
@@ -20,7 +21,7 @@ train:
   device: auto
   save_every: 100
   keep_last: 2
-  val_every: 500
+  val_every: 225
   val_max_sequences: 4
   log_every: 10
   image_every: 50
