@@ -224,7 +224,7 @@ def group_seeds(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def _scale_order(name: str) -> float:
     try:
-        return -1.0 / float(name.split("/")[1])  # 1/16, 1/8, 1/4
+        return 1.0 / float(name.split("/")[1])  # coarse to fine: 1/16, 1/8, 1/4
     except (IndexError, ValueError):
         return 0.0
 

@@ -83,3 +83,13 @@ def test_combine_merges_runs_split_over_processes(ablate, tmp_path, capsys):
         ablate.main(["--combine", str(tmp_path / "missing"), "--out", str(tmp_path / "x")])
     with pytest.raises(SystemExit):
         ablate.main([])  # neither configs nor --combine: a usage error
+
+
+def test_alpha_column_runs_coarse_to_fine(ablate):
+    row = _row("buffer_ppm", 0, 1.0, 1.0, 1.0)
+    row["memory_eval"] = {"1/4": {"alpha": 0.4, "share": 0.0, "entropy": 0.5},
+                          "1/16": {"alpha": 0.16, "share": 0.0, "entropy": 0.5},
+                          "1/8": {"alpha": 0.8, "share": 0.0, "entropy": 0.5}}
+    (group,) = ablate.group_seeds([row])
+    assert list(group["memory"]) == ["1/16", "1/8", "1/4"]
+    assert "| 0.160, 0.800, 0.400 |" in ablate.format_seeded_table([group])
