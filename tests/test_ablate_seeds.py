@@ -1,19 +1,17 @@
 """scripts/ablate.py --seeds: seeded run names, the data config's place, mean ± std, the criterion."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+
+from _scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def ablate():
-    spec = importlib.util.spec_from_file_location("ablate_script_seeds", ROOT / "scripts" / "ablate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("scripts/ablate.py", "ablate_script_seeds")
 
 
 def test_data_config_is_merged_after_the_eval_preset(ablate, tmp_path):

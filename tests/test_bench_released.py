@@ -1,15 +1,14 @@
 """scripts/bench_released.py: argument errors and the benchmark clip (no released code involved)."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 import torch
 
+from _scripts import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bench_released", ROOT / "scripts" / "bench_released.py")
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+bench = load_script("scripts/bench_released.py", "bench_released")
 
 
 @pytest.fixture(autouse=True)

@@ -2,7 +2,6 @@
 under foreign names), and its one-line errors; ARCHS itself is left alone."""
 
 import hashlib
-import importlib.util
 import json
 import os
 import subprocess
@@ -19,6 +18,8 @@ from ppmstereo.convert.errors import ConversionError
 from ppmstereo.convert.mapping import MappingSpec, Rule, Unused
 from ppmstereo.model import build_model
 
+from _scripts import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "model" / "ppmstereo_tiny.yaml"
 SCRIPT = ROOT / "scripts" / "convert_checkpoint.py"
@@ -31,10 +32,7 @@ TOY_SPEC = MappingSpec(
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("convert_checkpoint_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(str(SCRIPT.relative_to(ROOT)), "convert_checkpoint_script")
 
 
 @pytest.fixture(scope="module")

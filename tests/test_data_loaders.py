@@ -1,7 +1,6 @@
 """Every loader on a fake tree in its exact real layout: shapes, values, masks, counts, errors."""
 
 import gzip
-import importlib.util
 import json
 from pathlib import Path
 
@@ -16,6 +15,8 @@ from ppmstereo.data.errors import DatasetFormatError
 from ppmstereo.data.sceneflow import SceneFlow
 from ppmstereo.data.sintel import SintelStereo
 from ppmstereo.data.south_kensington import SouthKensington
+
+from _scripts import load_script
 
 H, W = 8, 12
 
@@ -283,11 +284,7 @@ def test_build_dataset_mixture_from_config(tmp_path):
 
 
 def _load_script():
-    path = Path(__file__).resolve().parents[1] / "scripts" / "make_synthetic.py"
-    spec = importlib.util.spec_from_file_location("make_synthetic", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("scripts/make_synthetic.py", "make_synthetic")
 
 
 @pytest.mark.parametrize("layout", ["sceneflow", "sintel"])

@@ -1,6 +1,5 @@
 """Evaluator, SGBM baseline, evaluate.py end to end and its one-line user errors."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -15,6 +14,8 @@ from ppmstereo.cli import UserError, run_cli
 from ppmstereo.config import load_config
 from ppmstereo.evaluation.evaluator import find_latest_checkpoint, run_evaluation
 from ppmstereo.evaluation.sgbm import SGBMBaseline, fill_row_holes
+
+from _scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 REQUIRED_KEYS = {"sequences", "aggregate", "zero_tepe", "num_sequences", "num_frames", "output_dir"}
@@ -47,10 +48,7 @@ def _cfg(tmp_path, *overrides):
 
 
 def _load_evaluate_script():
-    spec = importlib.util.spec_from_file_location("evaluate_script", ROOT / "evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("evaluate.py", "evaluate_script")
 
 
 def _one_line_exit_2(capsys, fn):

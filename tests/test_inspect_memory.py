@@ -1,6 +1,5 @@
 """scripts/inspect_memory.py: the heat map of picks and attention mass, its JSON, both sources."""
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -10,6 +9,8 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from _scripts import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.num_test=2",
          "data.synthetic.eval_frames=4", "data.synthetic.degraded_prob=0.5"]
@@ -17,10 +18,7 @@ SMALL = ["data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.
 
 @pytest.fixture(scope="module")
 def inspect():
-    spec = importlib.util.spec_from_file_location("inspect_memory_script", ROOT / "scripts" / "inspect_memory.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("scripts/inspect_memory.py", "inspect_memory_script")
 
 
 def test_mass_matrix_places_mass_at_picked_frames(inspect):

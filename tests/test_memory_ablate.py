@@ -1,19 +1,17 @@
 """scripts/ablate.py: config composition and the table format (no training here)."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
+
+from _scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def ablate():
-    spec = importlib.util.spec_from_file_location("ablate_script", ROOT / "scripts" / "ablate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("scripts/ablate.py", "ablate_script")
 
 
 def test_compose_merges_base_ablation_eval_and_overrides(ablate, tmp_path):
