@@ -15,6 +15,8 @@ from typing import Iterator
 
 import torch
 
+_depth = 0  # open flush_denormals blocks that turned flushing on (PyTorch has no getter)
+
 
 @contextmanager
 def flush_denormals(enabled: bool = True) -> Iterator[bool]:
@@ -22,11 +24,14 @@ def flush_denormals(enabled: bool = True) -> Iterator[bool]:
 
     Yields whether flushing is in effect (False when disabled or unsupported by the CPU).
     """
-    active = bool(enabled) and torch.set_flush_denormal(True)
+    global _depth
+    active = bool(enabled) and (_depth > 0 or torch.set_flush_denormal(True))
+    _depth += int(active)
     try:
         yield active
     finally:
-        if active:
+        _depth -= int(active)
+        if active and _depth == 0:  # a nested block (evaluation inside a run) keeps the outer's
             torch.set_flush_denormal(False)
 
 

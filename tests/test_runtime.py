@@ -25,6 +25,15 @@ def test_flushes_inside_and_restores_after():
     assert torch.tensor([TINY], dtype=torch.float64).item() != 0.0
 
 
+@pytest.mark.skipif(not _supported(), reason="this CPU cannot flush denormals (not x86 with SSE3)")
+def test_nested_block_keeps_the_outer_one_flushing():
+    with flush_denormals():
+        with flush_denormals():
+            pass
+        assert torch.tensor([TINY], dtype=torch.float64).item() == 0.0
+    assert torch.tensor([TINY], dtype=torch.float64).item() != 0.0
+
+
 def test_disabled_leaves_denormals_alone():
     with flush_denormals(False) as active:
         assert not active
