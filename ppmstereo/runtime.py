@@ -2,37 +2,84 @@
 
 Denormal floats (|x| < 1.2e-38) take a slow microcode path on x86 CPUs, 10-100x slower per
 operation. A network's activations and gradients drift into that range as it trains: measured on
-this project's 2-core CPU, one training step of the tiny preset took 1.06 s with freshly
-initialised weights and 2.13 s with the weights of step 100 of ``python train.py``, and 1.17 s
-with those weights once denormals were flushed to zero. Flushing changes results only below 1.2e-38 and is as
-deterministic as not flushing. GPUs flush in their own kernels; the setting is CPU-only.
+this project's 2-core CPU at 2 threads, one training step of the tiny preset took 1.1-1.2 s with
+freshly initialised weights and 2.4-2.5 s with the weights of a 450-step ``python train.py`` run.
+
+The flush-to-zero flags live in each thread's MXCSR register, and ``torch.set_flush_denormal``
+sets only the calling thread's. PyTorch's CPU kernels run on its OpenMP threads, which keep their
+own flags: flushing the main thread alone left that trained step at 2.4 s, and a 3x3 convolution
+of denormal inputs at 6.1 s against 0.08 s with every thread flushed. So :func:`flush_denormals`
+also runs the setting on each thread of the OpenMP team that PyTorch's parallel regions use
+(libgomp's ``GOMP_parallel``, the runtime of the Linux wheels); where that runtime is not found it
+flushes the calling thread only. Threads created later inherit the creating thread's flags.
+Flushing changes results only below 1.2e-38 and is as deterministic as not flushing. GPUs flush in
+their own kernels; the setting is CPU-only.
 """
 
 from __future__ import annotations
 
+import ctypes
+import glob
+import os
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Any, Iterator, Optional
 
 import torch
 
 _depth = 0  # open flush_denormals blocks that turned flushing on (PyTorch has no getter)
+_GOMP: Any = None  # libgomp handle, False once known to be absent
+_CALLBACK = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+
+
+def _libgomp() -> Optional[ctypes.CDLL]:
+    """The OpenMP runtime PyTorch's CPU kernels run on, or None (not libgomp, or not found)."""
+    global _GOMP
+    if _GOMP is None:
+        _GOMP = False
+        if "OpenMP" in torch.__config__.parallel_info():
+            lib_dir = os.path.join(os.path.dirname(torch.__file__), "lib")
+            for name in sorted(glob.glob(os.path.join(lib_dir, "libgomp*"))) + ["libgomp.so.1"]:
+                try:
+                    lib = ctypes.CDLL(name)
+                    lib.GOMP_parallel.argtypes = [_CALLBACK, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
+                except (OSError, AttributeError):
+                    continue
+                _GOMP = lib
+                break
+    return _GOMP or None
+
+
+def _set_every_thread(on: bool) -> bool:
+    """``torch.set_flush_denormal(on)`` on this thread and on each of PyTorch's OpenMP threads.
+
+    Returns what PyTorch returns (False: the CPU cannot flush).
+    """
+    ok = torch.set_flush_denormal(on)
+    lib = _libgomp()
+    if ok and lib is not None and torch.get_num_threads() > 1:
+        # Each team thread calls back into Python (ctypes takes the GIL there; this thread released
+        # it for the foreign call), so the team runs the setting one thread at a time.
+        callback = _CALLBACK(lambda _: torch.set_flush_denormal(on))
+        lib.GOMP_parallel(callback, None, torch.get_num_threads(), 0)
+    return ok
 
 
 @contextmanager
 def flush_denormals(enabled: bool = True) -> Iterator[bool]:
-    """Flush CPU denormals to zero inside the block (PyTorch's default, off, is restored after).
+    """Flush CPU denormals to zero inside the block, on every compute thread (PyTorch's default,
+    off, is restored after).
 
     Yields whether flushing is in effect (False when disabled or unsupported by the CPU).
     """
     global _depth
-    active = bool(enabled) and (_depth > 0 or torch.set_flush_denormal(True))
+    active = bool(enabled) and (_depth > 0 or _set_every_thread(True))
     _depth += int(active)
     try:
         yield active
     finally:
         _depth -= int(active)
         if active and _depth == 0:  # a nested block (evaluation inside a run) keeps the outer's
-            torch.set_flush_denormal(False)
+            _set_every_thread(False)
 
 
 __all__ = ["flush_denormals"]

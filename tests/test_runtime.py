@@ -34,6 +34,24 @@ def test_nested_block_keeps_the_outer_one_flushing():
     assert torch.tensor([TINY], dtype=torch.float64).item() != 0.0
 
 
+@pytest.mark.skipif(not _supported(), reason="this CPU cannot flush denormals (not x86 with SSE3)")
+def test_flushes_on_every_compute_thread():
+    """An elementwise op over 1M floats is split across PyTorch's threads: flushing the main
+    thread alone leaves the other threads' share denormal (half of it at 2 threads)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        x = torch.full((1 << 20,), 1e-39)  # float32 denormals
+        assert int((x * 1.5).count_nonzero()) == x.numel()
+        with flush_denormals():
+            assert int((x * 1.5).count_nonzero()) == 0
+            torch.set_num_threads(3)  # a thread created inside the block inherits the flags
+            assert int((x * 1.5).count_nonzero()) == 0
+        assert int((x * 1.5).count_nonzero()) == x.numel()
+    finally:
+        torch.set_num_threads(threads)
+
+
 def test_disabled_leaves_denormals_alone():
     with flush_denormals(False) as active:
         assert not active
