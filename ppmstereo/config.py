@@ -117,6 +117,11 @@ class ModelConfig:
     context_dim: int = 128  # context (inp) channels
     train_iters: int = 10  # N during training: N/2 at 1/16, N/2 at 1/8, N at 1/4
     test_iters: int = 20
+    # The flow handed to the next scale (model.py): "released" = -scale * up(flow), the sign flip
+    # both releases compute (their weights need it); "consistent" = scale * up(flow), the paper's
+    # coarse-to-fine reading (ours for training from scratch: the finer stage starts at the coarse
+    # estimate instead of its mirror image).
+    handoff: str = "released"
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     context: ContextConfig = field(default_factory=ContextConfig)
     corr: CorrConfig = field(default_factory=CorrConfig)

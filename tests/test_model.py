@@ -148,3 +148,42 @@ def test_eval_skips_nothing_the_output_needs():
     torch.testing.assert_close(fast.stages["1/16"], full.predictions[0])
     torch.testing.assert_close(fast.stages["1/8"], full.predictions[1])
     torch.testing.assert_close(fast.confidence, full.confidences[-1])
+
+
+def _freeze_after_coarsest(model: PPMStereo) -> PPMStereo:
+    """Zero updates and uniform convex masks at 1/8 and 1/4: each of those stages only hands on."""
+    with torch.no_grad():
+        for block in model.update_blocks[1:]:
+            for conv in (block.flow_head.conv2, block.mask.conv2):
+                for p in conv.parameters():
+                    p.zero_()
+    return model
+
+
+@pytest.mark.parametrize("modules", [[], [  # PPMStereo's modules; DynamicStereo's
+    "model.context.kind=split", "model.memory.policy=none", "model.update.memory_input=false",
+    "model.update.confidence=false", "model.update.motion_state_dim=0", "model.update.gru_horizontal=[5]",
+    "model.update.upsample=convex2d", "model.update.attention_1_16=false"]])
+def test_handoff_sign(modules):
+    """With nothing but the hand-off after 1/16 (the convex step is then a fixed linear map), the
+    release's hand-off mirrors the estimate at 1/8 and restores it at 1/4; ``consistent`` keeps it.
+    """
+    left, right = _clip(2)
+    stages = {}
+    for handoff in ("released", "consistent"):
+        model = _freeze_after_coarsest(_model(f"model.handoff={handoff}", *modules)).eval()
+        with torch.no_grad():
+            stages[handoff] = model(left, right, iters=2, return_stages=True).stages
+    rel, con = stages["released"], stages["consistent"]
+    assert torch.equal(rel["1/16"], con["1/16"]) and con["1/16"].abs().max() > 0.01
+    torch.testing.assert_close(rel["1/8"], -con["1/8"], atol=1e-5, rtol=0)
+    torch.testing.assert_close(rel["1/4"], con["1/4"], atol=1e-5, rtol=0)
+    assert (rel["1/8"] - con["1/8"]).abs().max() > 0.01
+
+
+def test_handoff_presets_and_errors():
+    for name in ("dynamicstereo", "ppmstereo_official", "ppmstereo"):
+        assert load_config(str(CONFIGS / f"{name}.yaml")).model.handoff == "released"
+    assert load_config(TINY).model.handoff == "consistent"
+    with pytest.raises(ValueError, match="model.handoff must be one of"):
+        _model("model.handoff=mirror")

@@ -4,6 +4,7 @@
 #   python scripts/convert_checkpoint.py --arch dynamicstereo --src FILE --out OUT
 base: [ppmstereo.yaml]
 model:
+  handoff: released          # the release's sign flip between scales (its weights need it)
   context:
     kind: split              # net, inp = the left feature split of each scale
   update:

@@ -8,6 +8,7 @@ model:
   context_dim: 128         # context (inp)
   train_iters: 10          # N: 5 at 1/16, 5 at 1/8, 10 at 1/4 -> 20 supervised predictions
   test_iters: 20
+  handoff: released        # the flow changes sign at each scale change, as both releases compute
   encoder:
     feature_dim: 256       # = hidden_dim + context_dim (split into net, inp)
     stem_channels: 64

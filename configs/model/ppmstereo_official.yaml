@@ -5,6 +5,7 @@
 #   python scripts/convert_checkpoint.py --arch ppmstereo_official --src FILE --out OUT
 base: [ppmstereo.yaml]
 model:
+  handoff: released          # the release's sign flip between scales (its weights need it)
   memory:
     similarity: official     # adaptive max-pool, channel mean, cosine (transposed index)
     redundancy: official     # exp(-n_k / (sum n + T)), counts from 1, per query row

@@ -8,6 +8,9 @@ model:
   train_iters: 4           # 2 at 1/16, 2 at 1/8, 4 at 1/4. Trained with 3 (1 at the coarse scales),
                            # a 300-step model's EPE (4 test clips) went from 3.6 px at N = 3 to 21 at N = 8, 63 at 20
   test_iters: 8
+  # Trained from scratch, so the finer stage starts at the coarse estimate (model.py): with the
+  # release's sign flip a 100-step run reached a validation EPE (8 clips, N = 8) of 4.09 px, 2.71 without.
+  handoff: consistent
   encoder:
     feature_dim: 64
     stem_channels: 24
