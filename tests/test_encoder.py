@@ -143,3 +143,21 @@ def test_convnext_context_local_weights(tmp_path):
     assert not any(p.requires_grad for p in ctx.convnext.parameters())  # frozen backbone
     ctx.train()
     assert not ctx.convnext.training  # frozen backbone stays in eval mode
+
+
+def test_convnext_weights_refused_before_anything_is_loaded(tmp_path):
+    from ppmstereo.encoder.convnext import ConvNeXtV2, load_convnext_weights
+
+    backbone = ConvNeXtV2()
+    before = {k: v.clone() for k, v in backbone.state_dict().items()}
+    sd = {k: torch.ones_like(v) for k, v in before.items()}
+    del sd["stages.3.2.pwconv2.bias"]  # one tensor missing, the rest would load
+    path = tmp_path / "partial.pt"
+    torch.save(sd, path)
+    with pytest.raises(ValueError, match=r"missing \['stages.3.2.pwconv2.bias'\], unexpected \[\], mis-shaped \[\]"):
+        load_convnext_weights(backbone, str(path))
+    sd["stages.3.2.pwconv2.bias"] = torch.ones(3)
+    torch.save(sd, path)
+    with pytest.raises(ValueError, match=r"mis-shaped \['stages.3.2.pwconv2.bias \(3,\) \(expected \(768,\)\)'\]"):
+        load_convnext_weights(backbone, str(path))
+    assert all(torch.equal(v, before[k]) for k, v in backbone.state_dict().items())  # untouched

@@ -155,15 +155,21 @@ def load_convnext_weights(backbone: ConvNeXtV2, path: str) -> None:
     prefix = "cnet.convnext."
     state = {k[len(prefix):] if k.startswith(prefix) else k: v for k, v in state.items()}
     state = {k: v for k, v in state.items() if not k.startswith(("head.", "norm."))}
-    try:
-        missing, unexpected = backbone.load_state_dict(state, strict=False)
-    except RuntimeError as exc:  # shape mismatches
-        raise ValueError(f"ConvNeXt-V2 weights {path} do not match ConvNeXt-V2-Tiny: {exc}") from None
-    if missing or unexpected:
+    expected = backbone.state_dict()
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    shapes = [f"{k} {tuple(v.shape)} (expected {tuple(expected[k].shape)})"
+              for k, v in state.items() if k in expected and tuple(v.shape) != tuple(expected[k].shape)]
+    if missing or unexpected or shapes:  # checked before anything is copied into the backbone
         raise ValueError(
-            f"ConvNeXt-V2 weights {path} do not match ConvNeXt-V2-Tiny: missing {missing[:5]}"
-            f"{'...' if len(missing) > 5 else ''}, unexpected {unexpected[:5]}{'...' if len(unexpected) > 5 else ''}"
+            f"ConvNeXt-V2 weights {path} do not match ConvNeXt-V2-Tiny: missing {_listing(missing)}, "
+            f"unexpected {_listing(unexpected)}, mis-shaped {_listing(shapes)}"
         )
+    backbone.load_state_dict(state, strict=True)
+
+
+def _listing(keys: list[str], limit: int = 5) -> str:
+    return f"{keys[:limit]}{'...' if len(keys) > limit else ''}"
 
 
 def build_convnext_context(weights: Optional[str], out_channels: int) -> ConvNeXtFPNContext:
