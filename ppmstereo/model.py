@@ -198,7 +198,7 @@ class PPMStereo(nn.Module):
             size = tuple(net.shape[2:])
             if carry is None:
                 flow, motion_state = net.new_zeros(net.shape[0], 2, *size), None
-            else:  # the release's hand-off: flow = -scale * up(flow), net averaged, state upsampled
+            else:  # hand-off: flow = ∓scale * up(flow) (model.handoff), net averaged, state upsampled
                 flow = self.handoff_sign * resize_flow(carry.flow, size)
                 net = (net + _upsample_like(carry.net, size)) / 2.0
                 motion_state = None if carry.motion_state is None else _upsample_like(carry.motion_state, size)

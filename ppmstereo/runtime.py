@@ -7,11 +7,11 @@ freshly initialised weights and 2.4-2.5 s with the weights of a 450-step ``pytho
 
 The flush-to-zero flags live in each thread's MXCSR register, and ``torch.set_flush_denormal``
 sets only the calling thread's. PyTorch's CPU kernels run on its OpenMP threads, which keep their
-own flags: flushing the main thread alone left that trained step at 2.4 s, and a 3x3 convolution
-of denormal inputs at 6.1 s against 0.08 s with every thread flushed. So :func:`flush_denormals`
-also runs the setting on each thread of the OpenMP team that PyTorch's parallel regions use
-(libgomp's ``GOMP_parallel``, the runtime of the Linux wheels); where that runtime is not found it
-flushes the calling thread only. Threads created later inherit the creating thread's flags.
+own flags: flushing the main thread alone left that trained step at 2.4 s (1.3 s with every
+thread flushed), and a 3x3 convolution of denormal inputs at 6.1 s (0.08 s). So
+:func:`flush_denormals` also runs the setting on each thread of the OpenMP team that PyTorch's
+parallel regions use (libgomp's ``GOMP_parallel``, the runtime of the Linux wheels); where that
+runtime is not found it flushes the calling thread only. Threads created later inherit the creating thread's flags.
 Flushing changes results only below 1.2e-38 and is as deterministic as not flushing. GPUs flush in
 their own kernels; the setting is CPU-only.
 """
