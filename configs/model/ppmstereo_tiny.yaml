@@ -1,12 +1,12 @@
 # A small PPMStereo that trains on a 2-core CPU in minutes (64x128 clips of 5 frames): the same
 # modules as the paper preset at smaller widths and kernels, with a trainable CNN as the extra
-# context encoder (ConvNeXt is for the released sizes).
+# context encoder (ConvNeXt is for the released sizes), and the sign-keeping hand-off between scales.
 base: [ppmstereo.yaml]
 model:
   hidden_dim: 32
   context_dim: 32
   train_iters: 4           # 2 at 1/16, 2 at 1/8, 4 at 1/4. Trained with 3 (1 at the coarse scales),
-                           # a 300-step model's EPE (4 test clips) went from 3.6 px at N = 3 to 21 at N = 8, 63 at 20
+                           # a 300-step model's EPE (4 test clips; released hand-off) went from 3.6 px at N = 3 to 21 at N = 8, 63 at 20
   test_iters: 8
   # Trained from scratch, so the finer stage starts at the coarse estimate (model.py): with the
   # release's sign flip a 100-step run reached a validation EPE (8 clips, N = 8) of 4.09 px, 2.71 without.
