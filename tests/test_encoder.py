@@ -154,10 +154,10 @@ def test_convnext_weights_refused_before_anything_is_loaded(tmp_path):
     del sd["stages.3.2.pwconv2.bias"]  # one tensor missing, the rest would load
     path = tmp_path / "partial.pt"
     torch.save(sd, path)
-    with pytest.raises(ValueError, match=r"missing \['stages.3.2.pwconv2.bias'\], unexpected \[\], mis-shaped \[\]"):
+    with pytest.raises(ValueError, match=r"ConvNeXt-V2-Tiny: 1 missing \[stages.3.2.pwconv2.bias\]$"):
         load_convnext_weights(backbone, str(path))
     sd["stages.3.2.pwconv2.bias"] = torch.ones(3)
     torch.save(sd, path)
-    with pytest.raises(ValueError, match=r"mis-shaped \['stages.3.2.pwconv2.bias \(3,\) \(expected \(768,\)\)'\]"):
+    with pytest.raises(ValueError, match=r"ConvNeXt-V2-Tiny: 1 mismatched \[stages.3.2.pwconv2.bias: checkpoint \(3,\) vs model \(768,\)\]$"):
         load_convnext_weights(backbone, str(path))
     assert all(torch.equal(v, before[k]) for k, v in backbone.state_dict().items())  # untouched

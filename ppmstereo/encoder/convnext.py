@@ -20,6 +20,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ppmstereo.checkpoint import compare_state_dict, describe_key_report
+
 
 TINY_DIMS = (96, 192, 384, 768)
 TINY_DEPTHS = (3, 3, 9, 3)
@@ -155,21 +157,12 @@ def load_convnext_weights(backbone: ConvNeXtV2, path: str) -> None:
     prefix = "cnet.convnext."
     state = {k[len(prefix):] if k.startswith(prefix) else k: v for k, v in state.items()}
     state = {k: v for k, v in state.items() if not k.startswith(("head.", "norm."))}
-    expected = backbone.state_dict()
-    missing = [k for k in expected if k not in state]
-    unexpected = [k for k in state if k not in expected]
-    shapes = [f"{k} {tuple(v.shape)} (expected {tuple(expected[k].shape)})"
-              for k, v in state.items() if k in expected and tuple(v.shape) != tuple(expected[k].shape)]
-    if missing or unexpected or shapes:  # checked before anything is copied into the backbone
+    report = compare_state_dict(backbone, state)
+    if any(report.values()):  # checked before anything is copied into the backbone
         raise ValueError(
-            f"ConvNeXt-V2 weights {path} do not match ConvNeXt-V2-Tiny: missing {_listing(missing)}, "
-            f"unexpected {_listing(unexpected)}, mis-shaped {_listing(shapes)}"
+            f"ConvNeXt-V2 weights {path} do not match ConvNeXt-V2-Tiny: {describe_key_report(report)}"
         )
     backbone.load_state_dict(state, strict=True)
-
-
-def _listing(keys: list[str], limit: int = 5) -> str:
-    return f"{keys[:limit]}{'...' if len(keys) > limit else ''}"
 
 
 def build_convnext_context(weights: Optional[str], out_channels: int) -> ConvNeXtFPNContext:
