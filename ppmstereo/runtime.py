@@ -11,9 +11,9 @@ own flags: flushing the main thread alone left that trained step at 2.4 s (1.3 s
 thread flushed), and a 3x3 convolution of denormal inputs at 6.1 s (0.08 s). So
 :func:`flush_denormals` also runs the setting on each thread of the OpenMP team that PyTorch's
 parallel regions use (libgomp's ``GOMP_parallel``, the runtime of the Linux wheels); where that
-runtime is not found it flushes the calling thread only. Threads created later inherit the creating thread's flags.
-Flushing changes results only below 1.2e-38 and is as deterministic as not flushing. GPUs flush in
-their own kernels; the setting is CPU-only.
+runtime is not found it flushes the calling thread only. Threads created later inherit the
+creating thread's flags. Flushing changes results only below 1.2e-38 and is as deterministic as
+not flushing. GPUs flush in their own kernels; the setting is CPU-only.
 """
 
 from __future__ import annotations
