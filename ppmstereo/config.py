@@ -53,6 +53,9 @@ class CorrConfig:
     impl: str = "reg"  # reg (stored volume) | alt (computed on the fly)
     levels: int = 4
     radius: int = 4
+    # floor: the releases' avg-pool (an odd level width drops its last column; the released
+    # presets equal the release at every width) | ceil: ours (keeps it; any width >= 32 works).
+    pool: str = "floor"
 
 
 @dataclass
@@ -265,6 +268,12 @@ class EvalConfig:
     method: str = "model"  # model | sgbm | sgbm_plain | zero
     kernel_size: int = 20
     stride: Optional[int] = None  # None = kernel_size // 2
+    # released: a clip of exactly kernel_size frames runs in two windows, as the releases do |
+    # single_at_kernel: ours, one window (ppmstereo.evaluation.inference.window_plan)
+    windows: str = "released"
+    # Score |prediction| as both releases' test loops do (a negative disparity counts by its
+    # magnitude); false scores the signed prediction. Model predictions only.
+    abs_disparity: bool = True
     iters: int = 20
     amp: str = "none"
     tepe: str = "signed"  # signed (DynamicStereo) | abs (Stereo Any Video)

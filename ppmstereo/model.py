@@ -149,8 +149,7 @@ class PPMStereo(nn.Module):
     def num_parameters(self, trainable_only: bool = False) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
 
-    @staticmethod
-    def _check_inputs(left: Tensor, right: Tensor) -> None:
+    def _check_inputs(self, left: Tensor, right: Tensor) -> None:
         if left.shape != right.shape:
             raise ValueError(f"left and right must have the same shape, got {tuple(left.shape)} and {tuple(right.shape)}")
         if left.dim() != 5 or left.shape[2] != 3:
@@ -160,6 +159,14 @@ class PPMStereo(nn.Module):
             raise ValueError(
                 f"H and W must be divisible by {DIVISOR}, got H={h}, W={w}; pad the input "
                 "(the inference wrapper in ppmstereo.evaluation does this)"
+            )
+        need = max(SCALES) * self.correlation.min_width  # the 1/16 pyramid is the narrowest
+        if w < need:
+            raise ValueError(
+                f"W={w} is too narrow for the correlation pyramid: with model.corr.pool="
+                f"{self.correlation.pool} and {self.correlation.levels} levels (the released pooling drops an "
+                f"odd width's last column) the 1/16 features need W >= {need}; pad the input wider or set "
+                f"model.corr.pool=ceil"
             )
 
     def forward(
@@ -321,7 +328,7 @@ def build_model(cfg: Any) -> PPMStereo:
         raise ValueError(f"model.memory.policy={cfg.memory.policy!r} needs model.update.memory_input=true")
     fnet = FeatureEncoder(enc.feature_dim, enc.stem_channels, list(enc.stage_channels), enc.norm)
     sst = SSTBlock(fnet.out_channels, enc.sst_depth, enc.sst_heads, enc.time_embed_frames)
-    corr = Correlation1D(cfg.corr.levels, cfg.corr.radius, cfg.corr.impl)
+    corr = Correlation1D(cfg.corr.levels, cfg.corr.radius, cfg.corr.impl, cfg.corr.pool)
     memories, blocks = [], []
     for i in range(len(SCALES)):  # separate weights per scale (the release's different_update_blocks)
         memories.append(build_memory(cfg.memory, context_dim=cfg.context_dim, value_dim=upd.motion_dim,

@@ -125,7 +125,7 @@ def measure_model(checkpoint: Path, cfg: DictConfig, frames: int, height: int, w
 
     def infer(n: int) -> None:
         windowed_inference(model, left[:n], right[:n], kernel_size=ev.kernel_size, stride=ev.stride,
-                           iters=ev.iters, amp=ev.amp)
+                           iters=ev.iters, amp=ev.amp, windows=ev.windows)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
 

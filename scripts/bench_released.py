@@ -32,23 +32,11 @@ predicts ``flow = -d``; ``test_mode=True`` returns the last prediction). Targets
 modules under them) and the operators with the most self time (two more forwards per side).
 
 The released code runs from a scratch copy made at run time in a temporary folder (never from,
-or into, this repository), with the changes it needs on a CPU and no others:
-- ``flash_attn_func`` (PPMStereo's memory read-out) is a stand-in module that calls PyTorch's
-  ``scaled_dot_product_attention`` with the same softmax scale, transposing the flash-attn
-  layout (B, L, H, D) around the call;
-- the ``.to(dtype=torch.bfloat16)`` casts of q, k, v around that call are removed (fp32
-  throughout, as in the equivalence references);
-- the ConvNeXt ``Feature`` module's load of its pretrained weights from an absolute path in
-  ``__init__`` is skipped (the rule-made checkpoint carries those tensors too).
-
-Of ``timm`` the release uses ``trunc_normal_`` (at construction, overwritten by the load) and
-``DropPath`` (the identity in eval mode). The real timm is used when it imports on the released
-side; otherwise (timm needs a working torchvision) a stand-in with those two names goes first on
-that side's path, and the report's first lines say which.
-
-Requirements of the released side only (they are not dependencies of ppmstereo; keep them out of
-the main environment): ``einops`` (both releases) and ``unfoldNd`` (PPMStereo), optionally
-``timm``. For example::
+or into, this repository), with the changes it needs on a CPU and no others, as
+``ppmstereo.convert.release_runner`` describes: SDPA in place of ``flash_attn``, fp32 (its bf16
+casts removed), no pretrained-weight load from an absolute path; the real ``timm`` or a stand-in
+(the report's first lines say which). The released side needs ``einops`` and ``unfoldNd``, which
+are not ppmstereo dependencies (keep them out of the main environment)::
 
     pip install --target /tmp/bench_site einops unfoldNd
 
@@ -64,7 +52,6 @@ of it the released PPMStereo (~12 s a forward); on a loaded machine much longer 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import shutil
@@ -81,145 +68,25 @@ from typing import Any, Callable, Optional
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-
-NETWORKS = ("ppmstereo_official", "dynamicstereo")
-TARGET_RATIO = {"ppmstereo_official": 0.75, "dynamicstereo": 0.85}
-DISP_TOL = 1e-3  # px, max abs
-TITLE = {"ppmstereo_official": "PPMStereo (official preset)", "dynamicstereo": "DynamicStereo"}
-
-# What each release is, where its network class lives, and how its checkpoints were built.
-RELEASED = {
-    "ppmstereo_official": {
-        "option": "--released-ppm",
-        "env": "PPMSTEREO_RELEASED_PPM",
-        "what": "a clone of cocowy1/PPMStereo (commit 69e9e5e)",
-        "commit": "69e9e5e",
-        "marker": "models/core/ppmstereo.py",
-        "package": None,  # imported as models.core.ppmstereo from the copy's root
-        "module": "models.core.ppmstereo",
-        "cls": "PPMStereo",
-        "kwargs": dict(num_frames=5, attention_type="self_stereo_temporal_update_time_update_space",
-                       use_3d_update_block=True, different_update_blocks=True, use_convex_3d=True),
-        "needs": ("einops", "unfoldNd"),
-    },
-    "dynamicstereo": {
-        "option": "--released-ds",
-        "env": "PPMSTEREO_RELEASED_DS",
-        "what": "a clone of facebookresearch/dynamic_stereo (commit c5077aa)",
-        "commit": "c5077aa",
-        "marker": "models/core/dynamic_stereo.py",
-        "package": "dynamic_stereo",  # its modules import dynamic_stereo.models.core....
-        "module": "dynamic_stereo.models.core.dynamic_stereo",
-        "cls": "DynamicStereo",
-        "kwargs": dict(num_frames=5, attention_type="self_stereo_temporal_update_time_update_space",
-                       use_3d_update_block=True, different_update_blocks=True),
-        "needs": ("einops",),
-    },
-}
-
-# The CPU changes to the scratch copy of PPMStereo: (file, text, replacement, expected count).
-PPM_PATCHES = (
-    ("models/core/ppmstereo.py", ".to(dtype=torch.bfloat16)", "", 6),
-    ("models/core/convnext.py", 'self.convnext.load_state_dict(torch.load(model_path)["model"], strict=True)',
-     "pass  # bench_released.py: pretrained load skipped, the checkpoint carries these tensors", 1),
+from ppmstereo.convert.release_runner import (
+    NETWORKS,
+    RELEASED,
+    TITLE,
+    ReleaseError,
+    StagedReleases,
+    build_released,
+    make_clip,
+    released_final,
+    released_root,
 )
 
-FLASH_SHIM = '''"""Stand-in for flash_attn on a CPU (written by ppmstereo's scripts/bench_released.py)."""
-import torch.nn.functional as F
+ROOT = Path(__file__).resolve().parents[1]
+from ppmstereo.machine import matmul_rate
 
+BenchError = ReleaseError  # this script's one-line errors
 
-def flash_attn_func(q, k, v, dropout_p=0.0, softmax_scale=None, causal=False, **kwargs):
-    """flash-attn layout (B, L, H, D) in and out; PyTorch's SDPA in between, same scale."""
-    if dropout_p or causal or kwargs:
-        raise NotImplementedError("bench stand-in: only dropout_p=0, causal=False")
-    out = F.scaled_dot_product_attention(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2),
-                                         scale=softmax_scale)
-    return out.transpose(1, 2)
-
-
-def flash_attn_qkvpacked_func(*args, **kwargs):
-    raise NotImplementedError("bench stand-in: flash_attn_qkvpacked_func is not used by PPMStereo")
-'''
-
-TIMM_SHIM = '''"""Stand-in for timm.models.layers (written by ppmstereo's scripts/bench_released.py)."""
-import torch
-from torch import nn
-
-
-def trunc_normal_(tensor, mean=0.0, std=1.0, a=-2.0, b=2.0):
-    return nn.init.trunc_normal_(tensor, mean=mean, std=std, a=a, b=b)
-
-
-class DropPath(nn.Module):
-    """Stochastic depth per sample; the identity in eval mode or with drop_prob 0 (as timm's)."""
-
-    def __init__(self, drop_prob=0.0, scale_by_keep=True):
-        super().__init__()
-        self.drop_prob, self.scale_by_keep = drop_prob, scale_by_keep
-
-    def forward(self, x):
-        if self.drop_prob == 0.0 or not self.training:
-            return x
-        keep = 1.0 - self.drop_prob
-        mask = x.new_empty((x.shape[0],) + (1,) * (x.ndim - 1)).bernoulli_(keep)
-        return x * (mask / keep if self.scale_by_keep else mask)
-'''
-
-
-class BenchError(RuntimeError):
-    """A one-line, user-facing error."""
-
-
-# ---- the input clip ------------------------------------------------------------------------------
-
-
-def _smooth_texture(gen: torch.Generator, h: int, w: int) -> torch.Tensor:
-    """(3, h, w) float in [0, 255]: band-limited colour noise, cells of 4 to 32 px."""
-    out = torch.zeros(1, 3, h, w)
-    amp = 1.0
-    for cell in (4, 8, 16, 32):
-        grid = torch.rand(1, 3, h // cell + 3, w // cell + 3, generator=gen) * 2 - 1
-        up = torch.nn.functional.interpolate(grid, scale_factor=cell, mode="bicubic", align_corners=False)
-        out += amp * up[:, :, :h, :w]
-        amp *= 0.7
-    out = (out - out.mean()) / out.std()
-    return (128 + 45 * out[0]).clamp(0, 255)
-
-
-def _paste(img: torch.Tensor, tex: torch.Tensor, x: int, y: int) -> None:
-    """Paste ``tex`` (3, s, s) into ``img`` (3, H, W) at column ``x``, row ``y``, clipped."""
-    h, w = img.shape[1:]
-    s_h, s_w = tex.shape[1:]
-    x0, x1, y0, y1 = max(x, 0), min(x + s_w, w), max(y, 0), min(y + s_h, h)
-    if x0 < x1 and y0 < y1:
-        img[:, y0:y1, x0:x1] = tex[:, y0 - y:y1 - y, x0 - x:x1 - x]
-
-
-def make_clip(frames: int, height: int, width: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """The benchmark's stereo video: (1, T, 3, H, W) left and right, uint8 values as float.
-
-    Background: a smooth texture panning 2 px per frame at disparity 6 px. A textured square
-    (side H/4) at disparity 12 px moves 3 px per frame to the right. Integer shifts, so the
-    right view is exact: right pixel x' sees the left pixel x' + d.
-    """
-    gen = torch.Generator().manual_seed(seed)
-    pan, d_bg, d_sq, step = 2, 6, 12, 3
-    bg = _smooth_texture(gen, height, width + pan * frames + d_bg + 1)
-    side = max(height // 4, 4)
-    sq = _smooth_texture(gen, side, side)
-    left, right = [], []
-    for t in range(frames):
-        p = pan * t
-        lt, rt = bg[:, :, p:p + width].clone(), bg[:, :, p + d_bg:p + d_bg + width].clone()
-        xs, ys = width // 3 + step * t, (height - side) // 2
-        _paste(lt, sq, xs, ys)
-        _paste(rt, sq, xs - d_sq, ys)
-        left.append(lt)
-        right.append(rt)
-    as_uint8 = lambda v: torch.stack(v).round().clamp(0, 255).to(torch.uint8).float()[None]  # noqa: E731
-    return as_uint8(left), as_uint8(right)
-
+TARGET_RATIO = {"ppmstereo_official": 0.75, "dynamicstereo": 0.85}
+DISP_TOL = 1e-3  # px, max abs
 
 # ---- measuring (used by the worker processes) ---------------------------------------------------
 
@@ -244,17 +111,6 @@ def count_macs(fn: Callable[[], Any]) -> tuple[float, Any]:
     with fc.FlopCounterMode(display=False) as counter:
         result = fn()
     return counter.get_total_flops() / 2, result
-
-
-def matmul_rate(n: int = 2048, repeats: int = 5) -> float:
-    """Best-of-``repeats`` GMAC/s of an n x n fp32 matmul (after one warm-up)."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    best = float("inf")
-    for _ in range(repeats + 1):
-        t0 = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t0)
-    return n**3 / best / 1e9
 
 
 def module_times(model: torch.nn.Module, fn: Callable[[], Any]) -> tuple[float, dict[str, float]]:
@@ -313,19 +169,8 @@ def _ours(arch: str, work: Path, iters: int) -> tuple[torch.nn.Module, Forward]:
 
 
 def _released(arch: str, work: Path, iters: int) -> tuple[torch.nn.Module, Forward]:
-    spec = RELEASED[arch]
-    import importlib
-
-    module = importlib.import_module(spec["module"])
-    net = getattr(module, spec["cls"])(**spec["kwargs"])
-    state = torch.load(work / f"{arch}_released.pth", map_location="cpu")["model"]
-    net.load_state_dict(state, strict=True)  # every tensor by name, nothing removed
-    net.eval()
-
-    if arch == "ppmstereo_official":  # test_mode returns (final prediction (B, T, 1, H, W), uncertainty)
-        return net, lambda left, right: -net(left, right, iters=iters, test_mode=True)[0]
-    # DynamicStereo's test_mode returns the final prediction as (T, B, 1, H, W)
-    return net, lambda left, right: -net(left, right, iters=iters, test_mode=True).transpose(0, 1)
+    net = build_released(arch, work / f"{arch}_released.pth")
+    return net, released_final(arch, net, iters)
 
 
 TAG = "@@bench "  # prefix of the worker's replies on stdout (anything else printed there is ignored)
@@ -383,73 +228,6 @@ def worker(args: argparse.Namespace) -> None:
 
 
 # ---- the driver ---------------------------------------------------------------------------------
-
-
-def _released_root(arch: str, given: Optional[str]) -> Path:
-    spec = RELEASED[arch]
-    path = given or os.environ.get(spec["env"])
-    if not path:
-        raise BenchError(f"the released {TITLE[arch]} code is needed: pass {spec['option']} PATH or set "
-                         f"{spec['env']} ({spec['what']})")
-    root = Path(path).expanduser().resolve()
-    if not (root / spec["marker"]).is_file():
-        raise BenchError(f"{spec['option']} {path}: no {spec['marker']} there; expected {spec['what']}")
-    return root
-
-
-def _git_commit(root: Path) -> str:
-    try:
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=7", "HEAD"], capture_output=True,
-                             text=True, timeout=20)
-    except (OSError, subprocess.TimeoutExpired):
-        return "unknown"
-    return out.stdout.strip() if out.returncode == 0 else "unknown"
-
-
-def _find(name: str, paths: list[str]) -> bool:
-    """Is ``name`` importable from ``paths`` + this interpreter's path, without importing it?"""
-    saved = list(sys.path)
-    try:
-        sys.path[:0] = paths
-        return importlib.util.find_spec(name) is not None
-    finally:
-        sys.path[:] = saved
-
-
-def _timm_works(paths: list[str]) -> bool:
-    """Does ``timm.models.layers`` import on the released side (it needs a working torchvision)?"""
-    if not _find("timm", paths):
-        return False
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(paths))
-    try:
-        proc = subprocess.run([sys.executable, "-c", "import timm.models.layers"], env=env, capture_output=True,
-                              timeout=120)
-    except subprocess.TimeoutExpired:
-        return False
-    return proc.returncode == 0
-
-
-def stage_released(arch: str, root: Path, dest: Path) -> Path:
-    """Copy the release's ``models/`` Python files under ``dest`` and apply the CPU changes.
-
-    Returns the folder to put on ``sys.path`` for its imports.
-    """
-    spec = RELEASED[arch]
-    top = dest / arch
-    pkg = top / spec["package"] if spec["package"] else top
-    for src in sorted((root / "models").rglob("*.py")):
-        out = pkg / "models" / src.relative_to(root / "models")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src, out)
-    if arch == "ppmstereo_official":
-        for rel, old, new, count in PPM_PATCHES:
-            path = pkg / rel
-            text = path.read_text()
-            if text.count(old) != count:
-                raise BenchError(f"{root / rel}: expected {count}x {old!r}, found {text.count(old)}; is this "
-                                 f"{spec['what']}?")
-            path.write_text(text.replace(old, new))
-    return top
 
 
 class _Worker:
@@ -632,48 +410,26 @@ def drive(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _terminate)
     if hasattr(sys.stdout, "reconfigure"):
         sys.stdout.reconfigure(line_buffering=True)  # the table appears as each network finishes
-    roots = {arch: _released_root(arch, args.released_ppm if arch == "ppmstereo_official" else args.released_ds)
+    roots = {arch: released_root(arch, args.released_ppm if arch == "ppmstereo_official" else args.released_ds)
              for arch in args.networks}
-    site = args.released_site or os.environ.get("PPMSTEREO_RELEASED_SITE")
-    extra = [str(Path(site).expanduser().resolve())] if site else []
-    if site and not Path(extra[0]).is_dir():
-        raise BenchError(f"--released-site {site}: not a folder")
-    for arch in args.networks:
-        missing = [m for m in RELEASED[arch]["needs"] if not _find(m, extra)]
-        if missing:
-            raise BenchError(f"the released {TITLE[arch]} code needs {', '.join(missing)}, which ppmstereo does not: "
-                             f"pip install --target DIR {' '.join(missing)} and pass --released-site DIR")
-    real_timm = "ppmstereo_official" in args.networks and _timm_works(extra)
 
     from ppmstereo.convert.api import ARCHS, convert_checkpoint
     from ppmstereo.convert.rule_weights import save_rule_checkpoint
+    from ppmstereo.machine import machine_summary
 
     work = Path(args.keep).resolve() if args.keep else Path(tempfile.mkdtemp(prefix="bench_released_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
         t_setup = time.perf_counter()
+        staged = StagedReleases(work, roots, args.released_site)
         left, right = make_clip(args.frames, args.height, args.width)
         torch.save({"left": left, "right": right}, work / "clip.pt")
-        released_dir = work / "released"
-        shims = released_dir / "shims"
-        (shims / "flash_attn").mkdir(parents=True, exist_ok=True)
-        (shims / "flash_attn" / "__init__.py").write_text(FLASH_SHIM)
-        if not real_timm:
-            (shims / "timm" / "models" / "layers").mkdir(parents=True, exist_ok=True)
-            (shims / "timm" / "__init__.py").write_text(
-                '"""Stand-in for timm (bench_released.py)."""\nfrom timm import models  # noqa: F401\n\n\n'
-                "def create_model(*args, **kwargs):\n    raise RuntimeError('bench stand-in: timm.create_model')\n")
-            (shims / "timm" / "models" / "__init__.py").write_text("from timm.models import layers  # noqa: F401\n")
-            (shims / "timm" / "models" / "layers" / "__init__.py").write_text(TIMM_SHIM)
-        paths = {}
         for arch in args.networks:
-            paths[arch] = stage_released(arch, roots[arch], released_dir)
             src = save_rule_checkpoint(ARCHS[arch].load_manifest(), work / f"{arch}_released.pth", seed=args.seed)
             convert_checkpoint(arch, src, work / f"{arch}_ours.pt")
         setup_s = time.perf_counter() - t_setup
-
-        base_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-        py_ours = os.pathsep.join([str(ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
+        real_timm = staged.real_timm
+        print(f"machine     {machine_summary(matmul_rate())}")
         print(f"input       B=1 T={args.frames} {args.height}x{args.width} (smooth texture, pan 2 px/frame, disparity "
               f"6 px + a 12 px square), iters={args.iters}, fp32, eval, no_grad, torch {torch.__version__}, "
               f"threads={args.threads or torch.get_num_threads()} of {os.cpu_count()} CPUs")
@@ -685,9 +441,9 @@ def drive(args: argparse.Namespace) -> int:
         print("MACs        FlopCounterMode on the first real forward (conv, matmul, einsum/bmm, attention)")
         results: dict[str, Any] = {}
         failed = []
-        envs = {"ours": dict(base_env, PYTHONPATH=py_ours)}
+        envs = {"ours": staged.ours_env(ROOT)}
         for arch in args.networks:
-            envs["released"] = dict(base_env, PYTHONPATH=os.pathsep.join([str(shims), *extra, str(paths[arch])]))
+            envs["released"] = staged.env(arch, tail=ROOT)
             res = bench_network(arch, args, work, envs)
             ours, released = res["ours"], res["released"]
             d_ours = torch.load(work / f"{arch}_ours_disparity.pt")
@@ -703,7 +459,7 @@ def drive(args: argparse.Namespace) -> int:
             if not (ok_t and ok_d):
                 failed.append(arch)
             results[arch] = {"ours": ours, "released": released, "ratio": ratio, "paired_ratio": paired,
-                             "max_abs_px": diff, "released_commit": _git_commit(roots[arch])}
+                             "max_abs_px": diff, "released_commit": staged.commits[arch]}
             print(f"\n{TITLE[arch]} (ours: configs/model/{arch}.yaml; released: {RELEASED[arch]['cls']} at "
                   f"{results[arch]['released_commit']})")
             print(HEADER)

@@ -56,3 +56,16 @@ def test_clip_is_deterministic_uint8_and_exact_stereo():
     rows = slice(0, 16)  # above the square: background only, disparity 6, pan 2 px per frame
     assert torch.equal(right[0, :, :, rows, :-6], left[0, :, :, rows, 6:])
     assert torch.equal(left[0, 1, :, rows, :-2], left[0, 0, :, rows, 2:])
+
+
+def test_reference_encoding_round_trips_within_the_quantum():
+    from ppmstereo.convert.release_runner import decode_reference, encode_reference
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(3, 7, 11, generator=g).cumsum(-1) * 20  # smooth rows, values up to ~hundreds
+    blob = encode_reference(x, 1e-4)
+    y = decode_reference(blob, x.shape, 1e-4)
+    assert y.shape == tuple(x.shape) and y.dtype.name == "float32"
+    assert float((torch.from_numpy(y) - x).abs().max()) <= 0.5e-4 + 1e-5
+    with pytest.raises(ValueError, match="int32"):
+        encode_reference(torch.tensor([1e6]), 1e-4)

@@ -59,9 +59,9 @@ def test_reg_equals_alt():
 
 @pytest.mark.parametrize("impl", ["reg", "alt"])
 @pytest.mark.parametrize("width", [1, 2, 3])
-def test_tiny_widths(impl, width):
+def test_tiny_widths_with_ceil(impl, width):
     f = torch.randn(1, 8, 2, width)
-    vol = Correlation1D(4, 4, impl).build(f, f.flip(-1))
+    vol = Correlation1D(4, 4, impl, pool="ceil").build(f, f.flip(-1))
     out = vol.lookup(torch.rand(1, 1, 2, width))
     assert out.shape == (1, 36, 2, width)
     assert torch.isfinite(out).all()
@@ -69,11 +69,47 @@ def test_tiny_widths(impl, width):
 
 
 def test_pyramid_widths_and_errors():
-    vol = Correlation1D(4, 4, "reg").build(torch.randn(1, 4, 1, 5), torch.randn(1, 4, 1, 5))
-    assert [v.shape[-1] for v in vol.pyramid] == [5, 3, 2, 1]
+    f = torch.randn(1, 4, 1, 11)
+    assert [v.shape[-1] for v in Correlation1D(4, 4, "reg").build(f, f).pyramid] == [11, 5, 2, 1]  # floor
+    assert [v.shape[-1] for v in Correlation1D(4, 4, "reg", "ceil").build(f, f).pyramid] == [11, 6, 3, 2]
+    # floor: the released arithmetic needs 2^(levels-1) columns; below, a clear error before any work
+    assert Correlation1D(4, 4).min_width == 8 and Correlation1D(4, 4, pool="ceil").min_width == 1
+    with pytest.raises(ValueError, match=r"feature width 7 is below 8.*pool='floor'.*model.corr.pool=ceil"):
+        Correlation1D(4, 4, "alt").build(torch.randn(1, 4, 1, 7), torch.randn(1, 4, 1, 7))
+    vol = Correlation1D(4, 4, "reg").build(torch.randn(1, 4, 1, 8), torch.randn(1, 4, 1, 8))
+    assert [v.shape[-1] for v in vol.pyramid] == [8, 4, 2, 1]
     with pytest.raises(ValueError, match="impl"):
         Correlation1D(impl="cuda")
+    with pytest.raises(ValueError, match="pool"):
+        Correlation1D(pool="round")
     with pytest.raises(ValueError, match=r"\(1, 4, 1, 5\)"):
         Correlation1D().build(torch.randn(1, 4, 1, 5), torch.randn(1, 4, 1, 6))
     with pytest.raises(ValueError, match="disparity"):
-        vol.lookup(torch.zeros(1, 1, 2, 5))
+        vol.lookup(torch.zeros(1, 1, 2, 8))
+
+
+def test_floor_pools_like_the_release():
+    """floor: the released ``avg_pool2d(corr, [1, 2], stride=[1, 2])``, last column of an odd width dropped."""
+    x = torch.arange(7.0).view(1, 1, 1, 7)
+    vol = Correlation1D(3, 0, "reg").build(torch.ones(1, 1, 1, 7), x)  # corr[x, x'] = x' (D = 1)
+    assert vol.pyramid[1][0, 0, 0].tolist() == [0.5, 2.5, 4.5]  # column 6 dropped
+    assert vol.pyramid[2][0, 0, 0].tolist() == [1.5]
+    ceil = Correlation1D(3, 0, "reg", "ceil").build(torch.ones(1, 1, 1, 7), x)
+    assert ceil.pyramid[1][0, 0, 0].tolist() == [0.5, 2.5, 4.5, 6.0]  # kept, averaged alone
+
+
+@pytest.mark.parametrize("impl", ["reg", "alt"])
+def test_floor_and_ceil_differ_exactly_where_w_is_not_a_multiple_of_128(impl):
+    """Image widths W = 32 m: the 1/4 pyramid (8m, 4m, 2m, m) never goes odd, the 1/8 one
+    (4m, 2m, m) when m is odd, the 1/16 one (2m, m, m/2) unless 4 | m."""
+    g = torch.Generator().manual_seed(0)
+    for width in range(128, 1024 + 1, 32):
+        for stride in (4, 8, 16):
+            w = width // stride
+            f1, f2 = torch.randn(1, 4, 1, w, generator=g), torch.randn(1, 4, 1, w, generator=g)
+            disp = torch.rand(1, 1, 1, w, generator=g) * 8 - 2  # taps reach the right border
+            a = Correlation1D(4, 4, impl, "floor").build(f1, f2).lookup(disp)
+            b = Correlation1D(4, 4, impl, "ceil").build(f1, f2).lookup(disp)
+            odd_somewhere = any((w >> lvl) % 2 for lvl in range(3))  # a pooled level's input is odd
+            assert odd_somewhere == {4: False, 8: width % 64 != 0, 16: width % 128 != 0}[stride]
+            assert torch.equal(a, b) != odd_somewhere, (width, stride)

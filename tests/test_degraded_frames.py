@@ -107,3 +107,16 @@ def test_evaluator_weights_degraded_epe_by_degraded_frames(tmp_path):
     assert res["sequences"][0]["metrics"]["disp_epe_degraded_mean"] == pytest.approx(1.0)
     assert ("EPE deg.", "disp_epe_degraded_mean") in paper_columns(["synthetic"])
     assert all(key != "disp_epe_degraded_mean" for _, key in paper_columns(["sintel"]))
+
+
+def test_evaluator_scores_the_magnitude_as_the_releases_do():
+    """The releases' test loops score |prediction|: a prediction of -5 px against a GT of 5 px is exact."""
+    from ppmstereo.evaluation.evaluator import evaluate_predictor
+
+    data = [_seq("a", [False] * 4, 0)]
+    gt = data[0]["disparity"]
+    negated = lambda left, right: -gt  # noqa: E731
+    assert evaluate_predictor(negated, data, abs_disparity=True)[0].metrics["disp_epe_mean"] == 0
+    signed = evaluate_predictor(negated, data)[0].metrics["disp_epe_mean"]
+    assert signed == pytest.approx(2 * float(gt[data[0]["valid"]].abs().mean()))
+    assert load_config(None).eval.abs_disparity is True

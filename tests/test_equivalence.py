@@ -9,17 +9,13 @@ and run on the stored input. A port that differs in any layer, interpolation mod
 normalisation lands far outside these tolerances (the release itself varies by ~2e-6 px).
 """
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from ppmstereo.checkpoint import build_model_from_checkpoint
-from ppmstereo.convert.api import ARCHS
-from ppmstereo.convert.rule_weights import save_rule_checkpoint
+from _converted import converted_model
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -31,15 +27,7 @@ STAT_TOL = 1e-4  # relative
 def released_run(request, tmp_path_factory):
     """(arch, reference arrays, our model, our output) for one released network."""
     arch = request.param
-    tmp = tmp_path_factory.mktemp(arch)
-    src = save_rule_checkpoint(ARCHS[arch].load_manifest(), tmp / "released.pth", seed=0)
-    out = tmp / "converted.pt"
-    subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "convert_checkpoint.py"), "--arch", arch, "--src", str(src),
-         "--out", str(out)], check=True, cwd=ROOT, capture_output=True,
-    )
-    src.unlink()  # 270 MB for PPMStereo
-    model, _ = build_model_from_checkpoint(out)
+    model = converted_model(arch, 0, tmp_path_factory.mktemp(arch))
     ref = dict(np.load(DATA / f"{arch}_seed0.npz"))
     left = torch.from_numpy(ref["left"]).float()[None]
     right = torch.from_numpy(ref["right"]).float()[None]

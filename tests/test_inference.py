@@ -47,8 +47,9 @@ def _video(num_frames: int, h: int = 20, w: int = 30) -> torch.Tensor:
 
 def _design_window_start(t: int, num_frames: int) -> int:
     """Which window DESIGN.md §5 / DynamicStereo's forward_batch_test takes frame t from
-    (kernel 20, stride 10): written independently of window_plan."""
-    if num_frames <= 20 or t < 15:
+    (kernel 20, stride 10): written independently of window_plan. A clip of exactly 20 frames is
+    windowed like a longer one, as in both releases."""
+    if num_frames < 20 or t < 15:
         return 0
     last_start = 10 * (num_frames // 10 - 1)  # DynamicStereo's last window of >= 10 frames
     return min(10 * ((t - 5) // 10), last_start)
@@ -86,11 +87,61 @@ def test_plan_covers_every_frame_exactly_once(num_frames, kernel, stride):
 def test_plan_matches_design_for_41_frames():
     plan = [(w.start, w.end, w.keep_start, w.keep_end) for w in window_plan(41, 20, 10)]
     assert plan == [(0, 20, 0, 15), (10, 30, 15, 25), (20, 40, 25, 35), (30, 41, 35, 41)]
-    assert [(w.start, w.end) for w in window_plan(20, 20)] == [(0, 20)]
+    # exactly kernel_size frames: two windows as released, one with single_at_kernel (ours)
+    assert [(w.start, w.end, w.keep_start, w.keep_end) for w in window_plan(20, 20)] == [(0, 20, 0, 15),
+                                                                                       (10, 20, 15, 20)]
+    assert [(w.start, w.end) for w in window_plan(20, 20, mode="single_at_kernel")] == [(0, 20)]
+    assert [(w.start, w.end) for w in window_plan(19, 20)] == [(0, 19)]
     with pytest.raises(ValueError):
         window_plan(10, 4, 5)
     with pytest.raises(ValueError):
         window_plan(0, 20)
+    with pytest.raises(ValueError, match="single_at_kernel"):
+        window_plan(30, 20, mode="once")
+
+
+def _released_plan(num_frames: int, kernel: int, single_pass: bool) -> list[tuple[int, int, int, int]]:
+    """The releases' ``forward_batch_test`` windows as (start, end, keep_start, keep_end), written from
+    their slicing in words: stride ``s = kernel // 2``; PPMStereo runs a clip shorter than the kernel in
+    one pass (``single_pass``), DynamicStereo has no such branch. Otherwise windows start at
+    0, s, 2s, ... and hold up to ``kernel`` frames; the first keeps its local frames ``[: -s // 2]``
+    (Python's floor division of ``-s``), a later window of at least ``s`` frames ``[s // 2 : -s // 2]``
+    when full and ``[s // 2 :]`` when shorter; later windows of fewer than ``s`` frames are dropped."""
+    s = kernel // 2
+    if single_pass and kernel > num_frames:
+        return [(0, num_frames, 0, num_frames)]
+    plan = []
+    for i in range(0, num_frames, s):
+        n = min(i + kernel, num_frames) - i
+        local = list(range(n))
+        if not plan:
+            kept = local[: -s // 2]
+        elif n >= s:
+            kept = local[s // 2 :] if n < kernel else local[s // 2 : -s // 2]
+        else:
+            continue
+        if kept:
+            plan.append((i, i + n, i + kept[0], i + kept[-1] + 1))
+    return plan
+
+
+@pytest.mark.parametrize("kernel", [20, 10, 14, 8, 6])
+def test_plan_is_the_releases_for_even_kernels(kernel):
+    for num_frames in range(1, 6 * kernel):
+        ours = [(w.start, w.end, w.keep_start, w.keep_end) for w in window_plan(num_frames, kernel)]
+        assert ours == _released_plan(num_frames, kernel, single_pass=True), (kernel, num_frames)
+        if num_frames >= kernel:  # DynamicStereo's plan is the same wherever it keeps every frame
+            assert ours == _released_plan(num_frames, kernel, single_pass=False), (kernel, num_frames)
+
+
+def test_the_releases_plan_fails_where_ours_differs():
+    """Odd kernels: the releases keep s + 1 frames of every middle window (frames predicted twice);
+    DynamicStereo drops frames of clips shorter than the kernel. Ours keeps every frame once."""
+    kept = lambda plan: sum(e - s for _, _, s, e in plan)  # noqa: E731
+    assert kept(_released_plan(40, 15, single_pass=True)) > 40
+    assert kept(_released_plan(15, 20, single_pass=False)) < 15
+    for plan in (window_plan(40, 15), window_plan(15, 20)):
+        assert [t for w in plan for t in range(w.keep_start, w.keep_end)] == list(range(plan[-1].end))
 
 
 def test_padder_round_trip_centred_replicate():
@@ -245,3 +296,13 @@ def test_real_tiny_model_windowed_and_streaming():
         streaming_inference(model, left, right, kernel_size=3, iters=2),
     ):
         assert out.shape == (7, 1, 40, 70) and torch.isfinite(out).all()
+
+
+def test_padder_is_the_releases_for_every_size():
+    """The releases pad by ``(((n // 32) + 1) * 32 - n) % 32``, half (floor) before, the rest after."""
+    for h in range(1, 200):
+        for w in (h, 2 * h + 7):
+            pad_h = (((h // 32) + 1) * 32 - h) % 32
+            pad_w = (((w // 32) + 1) * 32 - w) % 32
+            expected = (pad_w // 2, pad_w - pad_w // 2, pad_h // 2, pad_h - pad_h // 2)
+            assert InputPadder((3, h, w)).padding == expected, (h, w)

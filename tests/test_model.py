@@ -187,3 +187,23 @@ def test_handoff_presets_and_errors():
     assert load_config(TINY).model.handoff == "consistent"
     with pytest.raises(ValueError, match="model.handoff must be one of"):
         _model("model.handoff=mirror")
+
+
+def test_floor_pooling_needs_width_128_and_says_so():
+    """pool=floor (the released arithmetic) needs 8 feature columns at 1/16: W >= 128, a clear error
+    before any work; ceil (the tiny preset's) serves narrower inputs."""
+    model = _model("model.corr.pool=floor").eval()
+    with pytest.raises(ValueError, match=r"W=96 .*model.corr.pool=floor.*W >= 128.*model.corr.pool=ceil"):
+        model(*_clip(2, w=96), iters=2)
+    with torch.no_grad():
+        assert model(*_clip(2, w=128), iters=2).disparity.shape == (1, 2, 1, 64, 128)
+        assert torch.isfinite(_model().eval()(*_clip(2, w=32), iters=2).disparity).all()  # ceil
+
+
+def test_presets_pool_as_released():
+    for name, pool in [("ppmstereo", "floor"), ("ppmstereo_official", "floor"), ("dynamicstereo", "floor"),
+                       ("ppmstereo_tiny", "ceil")]:
+        assert load_config(str(CONFIGS / f"{name}.yaml")).model.corr.pool == pool, name
+    from ppmstereo.config import ModelConfig
+
+    assert ModelConfig().corr.pool == "floor"  # checkpoints without the key load as released

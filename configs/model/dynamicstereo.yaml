@@ -5,6 +5,8 @@
 base: [ppmstereo.yaml]
 model:
   handoff: released          # the release's sign flip between scales (its weights need it)
+  corr:
+    pool: floor              # the release's avg-pool (an odd width drops its last column), at every width
   context:
     kind: split              # net, inp = the left feature split of each scale
   update:

@@ -23,6 +23,9 @@ model:
     impl: reg
     levels: 4
     radius: 4
+    pool: floor            # the releases' avg-pool: an odd level width drops its last column. The paper
+                           # preset shares the release's layers (not its weights), so this is a fidelity
+                           # choice; the 1/16 features then need W >= 128 (16 * 2^(levels - 1))
   update:
     motion_dim: 128        # F_cost / value channels (126 + the 2 flow channels)
     corr_dims: [256, 192]

@@ -6,6 +6,8 @@
 base: [ppmstereo.yaml]
 model:
   handoff: released          # the release's sign flip between scales (its weights need it)
+  corr:
+    pool: floor              # the release's avg-pool (an odd width drops its last column), at every width
   memory:
     similarity: official     # adaptive max-pool, channel mean, cosine (transposed index)
     redundancy: official     # exp(-n_k / (sum n + T)), counts from 1, per query row

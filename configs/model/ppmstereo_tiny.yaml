@@ -20,6 +20,10 @@ model:
   context:
     kind: cnn
     base_channels: 16
+  corr:
+    pool: ceil             # ours: an odd level width keeps its last column, so any W >= 32 works (the
+                           # released floor needs W >= 128); identical to floor at widths that are
+                           # multiples of 128, e.g. the 64x128 synthetic clips it trains on
   update:
     motion_dim: 32
     corr_dims: [48, 32]

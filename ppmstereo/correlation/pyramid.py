@@ -16,8 +16,13 @@ Two implementations share one interface (``Correlation1D.build(f1, f2).lookup(di
 Because the correlation is linear in ``f2``, pooling the volume along ``x'`` equals correlating with
 the pooled right features, so both give the same numbers up to float rounding.
 
-Pooling uses ``ceil_mode``: an odd width keeps its last column (averaged alone), so every level
-has width >= 1 and tiny inputs work (the released code crashes or returns NaN there).
+Pooling (``pool``) is the released code's by default: ``floor`` average-pools with kernel 2 and
+stride 2 and so drops the last column of an odd width, exactly as both releases do. Their
+pyramids go odd at 1/8 when W/32 is odd and at 1/16 when W is not a multiple of 128 (960, 1248,
+320, ...), so any other pooling changes the released networks' outputs there. ``floor`` needs
+``2^(levels-1)`` feature columns (a level of width 0 is an error, raised before any work);
+``ceil`` (ours) keeps an odd width's last column, averaged alone, so every level has width >= 1
+and inputs down to one feature column work. The two agree wherever no level has an odd width.
 Taps that fall outside ``[0, w_l - 1]`` read zero (zero padding, as ``grid_sample`` in RAFT).
 """
 
@@ -30,13 +35,23 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 CORR_IMPLS = ("reg", "alt")
+CORR_POOLS = ("floor", "ceil")
 
 
-def _pool_w(x: Tensor) -> Tensor:
-    """Average-pool the last dimension by 2 (ceil mode: width 1 stays 1). Any leading shape."""
+def _pool_w(x: Tensor, ceil: bool) -> Tensor:
+    """Average-pool the last dimension by 2. Any leading shape.
+
+    ``ceil=False`` (released): width ``w`` -> ``w // 2``, an odd width's last column dropped.
+    ``ceil=True`` (ours): ``-(-w // 2)``, the last column of an odd width averaged alone.
+    """
     shape = x.shape
-    y = F.avg_pool1d(x.reshape(-1, 1, shape[-1]), kernel_size=2, stride=2, ceil_mode=True)
+    y = F.avg_pool1d(x.reshape(-1, 1, shape[-1]), kernel_size=2, stride=2, ceil_mode=ceil)
     return y.reshape(*shape[:-1], y.shape[-1])
+
+
+def min_feature_width(levels: int, pool: str) -> int:
+    """The narrowest feature map whose ``levels``-level pyramid has no level of width 0."""
+    return 2 ** (levels - 1) if pool == "floor" else 1
 
 
 def _tap_positions(disp: Tensor, level: int, radius: int) -> Tensor:
@@ -71,12 +86,22 @@ def _check_pair(f1: Tensor, f2: Tensor) -> None:
         )
 
 
-def _pool_pyramid(x: Tensor, levels: int) -> list[Tensor]:
+def _pool_pyramid(x: Tensor, levels: int, pool: str) -> list[Tensor]:
     """``[x, pool(x), pool(pool(x)), ...]``: ``levels`` tensors, each pooled along W by 2."""
     pyramid = [x]
     for _ in range(levels - 1):
-        pyramid.append(_pool_w(pyramid[-1]))
+        pyramid.append(_pool_w(pyramid[-1], ceil=pool == "ceil"))
     return pyramid
+
+
+def _check_width(w: int, levels: int, pool: str) -> None:
+    need = min_feature_width(levels, pool)
+    if w < need:
+        raise ValueError(
+            f"correlation pyramid: feature width {w} is below {need}, the narrowest that {levels} levels "
+            f"pooled with pool={pool!r} (the released arithmetic drops an odd width's last column) can serve; "
+            f"use wider inputs or model.corr.pool=ceil"
+        )
 
 
 class CorrVolume:
@@ -89,11 +114,12 @@ class CorrVolume:
     def lookup(self, disp: Tensor) -> Tensor:  # pragma: no cover - interface
         raise NotImplementedError
 
-    def _init_pair(self, f1: Tensor, f2: Tensor, levels: int, radius: int) -> int:
-        """Check the feature pair, store ``levels``, ``radius`` and ``shape = (N, h, w)``; return D."""
+    def _init_pair(self, f1: Tensor, f2: Tensor, levels: int, radius: int, pool: str) -> int:
+        """Check the feature pair, store ``levels``, ``radius``, ``pool`` and ``shape = (N, h, w)``; return D."""
         _check_pair(f1, f2)
-        self.levels, self.radius = levels, radius
+        self.levels, self.radius, self.pool = levels, radius, pool
         n, d, h, w = f1.shape
+        _check_width(w, levels, pool)
         self.shape = (n, h, w)
         return d
 
@@ -109,11 +135,11 @@ class RegCorrVolume(CorrVolume):
         f1, f2: (N, D, h, w) left / right features.
     """
 
-    def __init__(self, f1: Tensor, f2: Tensor, levels: int, radius: int) -> None:
-        d = self._init_pair(f1, f2, levels, radius)
+    def __init__(self, f1: Tensor, f2: Tensor, levels: int, radius: int, pool: str = "floor") -> None:
+        d = self._init_pair(f1, f2, levels, radius, pool)
         # (N, h, w, w'): batched matmul over rows, scaled 1/sqrt(D) (§3.3).
         corr = torch.matmul(f1.permute(0, 2, 3, 1), f2.permute(0, 2, 1, 3)) / math.sqrt(d)
-        self.pyramid = _pool_pyramid(corr, levels)
+        self.pyramid = _pool_pyramid(corr, levels, pool)
 
     def lookup(self, disp: Tensor) -> Tensor:
         n, h, w = self.shape
@@ -132,11 +158,11 @@ class AltCorrVolume(CorrVolume):
         f1, f2: (N, D, h, w) left / right features.
     """
 
-    def __init__(self, f1: Tensor, f2: Tensor, levels: int, radius: int) -> None:
-        d = self._init_pair(f1, f2, levels, radius)
+    def __init__(self, f1: Tensor, f2: Tensor, levels: int, radius: int, pool: str = "floor") -> None:
+        d = self._init_pair(f1, f2, levels, radius, pool)
         self.scale = 1.0 / math.sqrt(d)
         self.f1 = f1
-        self.pyramid = _pool_pyramid(f2, levels)
+        self.pyramid = _pool_pyramid(f2, levels, pool)
 
     def lookup(self, disp: Tensor) -> Tensor:
         n, h, w = self.shape
@@ -162,21 +188,25 @@ class Correlation1D(nn.Module):
         levels: pyramid levels (pooled along W by 2 each).
         radius: taps ``-radius..radius`` per level.
         impl: ``reg`` (stored volume) or ``alt`` (on the fly); same numbers.
+        pool: ``floor`` (released: an odd width loses its last column) or ``ceil`` (ours: kept).
     """
 
-    def __init__(self, levels: int = 4, radius: int = 4, impl: str = "reg") -> None:
+    def __init__(self, levels: int = 4, radius: int = 4, impl: str = "reg", pool: str = "floor") -> None:
         super().__init__()
         if impl not in CORR_IMPLS:
             raise ValueError(f"unknown correlation impl {impl!r}; expected one of {CORR_IMPLS}")
+        if pool not in CORR_POOLS:
+            raise ValueError(f"unknown correlation pool {pool!r}; expected one of {CORR_POOLS}")
         if levels < 1 or radius < 0:
             raise ValueError(f"need levels >= 1 and radius >= 0, got levels={levels} radius={radius}")
-        self.levels, self.radius, self.impl = levels, radius, impl
+        self.levels, self.radius, self.impl, self.pool = levels, radius, impl, pool
         self.out_channels = levels * (2 * radius + 1)
+        self.min_width = min_feature_width(levels, pool)  # feature columns the pyramid needs
 
     def build(self, f1: Tensor, f2: Tensor) -> CorrVolume:
         """f1, f2: (N, D, h, w) -> a volume whose ``lookup(disp)`` gives (N, out_channels, h, w)."""
         cls = RegCorrVolume if self.impl == "reg" else AltCorrVolume
-        return cls(f1, f2, self.levels, self.radius)
+        return cls(f1, f2, self.levels, self.radius, self.pool)
 
     def extra_repr(self) -> str:
-        return f"levels={self.levels}, radius={self.radius}, impl={self.impl}"
+        return f"levels={self.levels}, radius={self.radius}, impl={self.impl}, pool={self.pool}"

@@ -29,6 +29,7 @@ from tqdm import tqdm
 from ppmstereo.cli import UserError
 from ppmstereo.evaluation.inference import (
     Predictor,
+    WINDOW_MODES,
     resolve_stride,
     streaming_inference,
     windowed_inference,
@@ -114,7 +115,8 @@ def build_predictor(cfg: DictConfig, device: torch.device, checkpoint: Optional[
         if ev.memory_stats:
             return MemoryStatsPredictor(model, ev)
         return lambda left, right: windowed_inference(
-            model, left, right, kernel_size=ev.kernel_size, stride=ev.stride, iters=ev.iters, amp=ev.amp
+            model, left, right, kernel_size=ev.kernel_size, stride=ev.stride, iters=ev.iters, amp=ev.amp,
+            windows=ev.windows,
         )
     if method in BASELINES:
         return SGBMBaseline(
@@ -145,7 +147,7 @@ class MemoryStatsPredictor:
         ev = self.ev
         return windowed_inference(
             self.model, left, right, kernel_size=ev.kernel_size, stride=ev.stride, iters=ev.iters,
-            amp=ev.amp, memory_stats=self._windows,
+            amp=ev.amp, memory_stats=self._windows, windows=ev.windows,
         )
 
     def pop_memory(self) -> dict[str, dict[str, float]]:
@@ -169,6 +171,8 @@ def validate_eval_config(cfg: DictConfig) -> None:
         raise UserError(f"eval.amp must be none, bf16 or fp16, got {ev.amp!r}")
     if ev.iters < 1:
         raise UserError(f"eval.iters must be >= 1, got {ev.iters}")
+    if ev.windows not in WINDOW_MODES:
+        raise UserError(f"eval.windows must be one of {WINDOW_MODES}, got {ev.windows!r}")
     try:
         resolve_stride(ev.kernel_size, ev.stride)
     except ValueError as exc:
@@ -235,6 +239,7 @@ def evaluate_predictor(
     prediction_dir: Optional[Path] = None,
     save_all: bool = False,
     desc: str = "eval",
+    abs_disparity: bool = False,
 ) -> list[SequenceResult]:
     """Run ``predictor`` over every sequence of ``dataset`` and score it.
 
@@ -246,12 +251,13 @@ def evaluate_predictor(
         max_sequences: evaluate only the first n sequences (-1 = all).
         prediction_dir: where predictions are saved as ``<name>.npy`` (float16, ``(T, H, W)``):
             those of sequences without ground truth always, all of them with ``save_all``.
+        abs_disparity: score (and save) ``|prediction|``, as the releases' test loops do.
     """
     total = len(dataset)
     count = total if max_sequences < 0 else min(total, max_sequences)
     bar = tqdm(range(count), desc=desc, unit="seq", dynamic_ncols=True, leave=False)
     try:
-        return _score_all(bar, predictor, dataset, tepe, prediction_dir, save_all)
+        return _score_all(bar, predictor, dataset, tepe, prediction_dir, save_all, abs_disparity)
     finally:
         bar.close()
 
@@ -263,6 +269,7 @@ def _score_all(
     tepe: str,
     prediction_dir: Optional[Path],
     save_all: bool,
+    abs_disparity: bool = False,
 ) -> list[SequenceResult]:
     results: list[SequenceResult] = []
     for index in bar:
@@ -270,6 +277,8 @@ def _score_all(
         name = sequence_name(sample, index)
         check_sample(sample, name)
         pred = predictor(sample["left"], sample["right"]).float().cpu()
+        if abs_disparity:
+            pred = pred.abs()
         frames = int(sample["left"].shape[0])
         if tuple(pred.shape) != (frames, 1, *sample["left"].shape[-2:]):
             raise RuntimeError(f"{name}: predictor returned {tuple(pred.shape)} for {frames} frames")
@@ -432,6 +441,7 @@ def _run_evaluation(cfg: DictConfig, dataset: Any) -> dict[str, Any]:
         prediction_dir=out_dir / "predictions",
         save_all=ev.save_predictions,
         desc=f"eval {ev.method}",
+        abs_disparity=ev.abs_disparity and ev.method == "model",
     )
     columns = paper_columns([s.name for s in cfg.data.test], ev.tepe)
     summary = summarize(cfg, results, len(dataset), out_dir, checkpoint, columns)
@@ -478,6 +488,8 @@ def summarize(
         "protocol": {
             "kernel_size": ev.kernel_size,
             "stride": resolve_stride(ev.kernel_size, ev.stride),
+            "windows": ev.windows,
+            "abs_disparity": ev.abs_disparity,
             "iters": ev.iters,
             "amp": ev.amp,
             "tepe": ev.tepe,

@@ -94,33 +94,45 @@ def resolve_stride(kernel_size: int, stride: Optional[int]) -> int:
     return stride
 
 
-def window_plan(num_frames: int, kernel_size: int = 20, stride: Optional[int] = None) -> list[Window]:
+WINDOW_MODES = ("released", "single_at_kernel")
+
+
+def window_plan(
+    num_frames: int, kernel_size: int = 20, stride: Optional[int] = None, mode: str = "released"
+) -> list[Window]:
     """The windows of :func:`windowed_inference` and which frames each one keeps.
 
     With ``k = kernel_size``, ``s = stride`` and margin ``h = (k - s) // 2``:
 
-    * ``T <= k``: one window over the whole clip keeps every frame.
-    * ``T > k``: full windows start at ``0, s, 2s, ..., j_max * s`` with
+    * ``T < k`` (and ``T == k`` in ``mode="single_at_kernel"``): one window over the whole clip
+      keeps every frame.
+    * otherwise: full windows start at ``0, s, 2s, ..., j_max * s`` with
       ``j_max = (T - k) // s`` (the last start whose window still fits). The first keeps
       ``[0, s + h)``, every later full window its centre ``[j s + h, j s + h + s)``. If frames are
       left after the last full window's kept range, one final window starts at
       ``(j_max + 1) * s``, ends at ``T`` (it is shorter than ``k``) and keeps the rest, from
       ``(j_max + 1) * s + h`` to ``T``.
 
-    For ``k = 20, s = 10`` (``h = 5``) this is DESIGN.md §5 and DynamicStereo's
-    ``forward_batch_test``: the first window keeps [0, 15), middle windows their centre 10 frames,
-    the last (partial, 10-19 frames) window the rest. The one difference to the released code:
-    at ``T == k`` exactly it runs one window (DESIGN.md: only clips *longer* than the kernel are
-    windowed), where the released code runs [0, 20) and [10, 20).
+    ``mode="released"`` (default) is the released ``forward_batch_test`` of both networks for
+    every ``T`` and every even ``k`` at the default ``s = k // 2``: for ``k = 20`` the first window
+    keeps [0, 15), middle windows their centre 10 frames, the last (partial, 10-20 frames) window
+    the rest, and a clip of exactly ``k`` frames runs [0, 20) keeping [0, 15) and [10, 20) keeping
+    [15, 20), as the releases do (Sintel's ``ambush_6`` has 20 frames). ``single_at_kernel`` (ours)
+    runs that clip as one window. Where the releases fail, this plan does not copy them: for an odd
+    ``k`` their slices ``[s // 2 : -s // 2]`` keep ``s + 1`` frames of each middle window, so frames
+    are predicted twice and the output is longer than the clip; DynamicStereo's (which has no
+    single-pass branch) drops frames of clips shorter than ``k``. Here every frame is kept once.
 
     Returns:
         Windows in order; their kept ranges tile ``[0, T)`` exactly once.
     """
     if num_frames < 1:
         raise ValueError(f"need at least one frame, got {num_frames}")
+    if mode not in WINDOW_MODES:
+        raise ValueError(f"window mode must be one of {WINDOW_MODES}, got {mode!r}")
     s = resolve_stride(kernel_size, stride)
     k = kernel_size
-    if num_frames <= k:
+    if num_frames < k or (num_frames == k and mode == "single_at_kernel"):
         return [Window(0, num_frames, 0, num_frames)]
     h = (k - s) // 2
     windows = []
@@ -258,6 +270,7 @@ def windowed_inference(
     iters: int = 20,
     amp: str = "none",
     memory_stats: Optional[list] = None,
+    windows: str = "released",
 ) -> Tensor:
     """Disparity of a whole stereo video through overlapping windows (DESIGN.md §5).
 
@@ -275,6 +288,7 @@ def windowed_inference(
         memory_stats: a list to collect the memory's read-out diagnostics in (issue 9): each
             window runs with fresh states that record them (same predictions) and appends
             ``(window, final memory states)``. None (default): nothing is recorded.
+        windows: :func:`window_plan`'s ``mode`` (``released``: as the released code).
 
     Returns:
         ``(T, 1, H, W)`` float32 on ``left``'s device, one prediction per input frame.
@@ -286,7 +300,7 @@ def windowed_inference(
     out = torch.empty(num_frames, 1, height, width, dtype=torch.float32, device=left.device)
     memories = getattr(model, "memories", None) if memory_stats is not None else None
     with torch.no_grad():
-        for win in window_plan(num_frames, kernel_size, stride):
+        for win in window_plan(num_frames, kernel_size, stride, windows):
             kwargs = {}
             if memories is not None:
                 kwargs["memory_states"] = [m.init_state(1, win.end - win.start, device, stats=True) for m in memories]
@@ -461,6 +475,7 @@ __all__ = [
     "check_video_pair",
     "predict_clip",
     "resolve_stride",
+    "WINDOW_MODES",
     "streaming_inference",
     "streaming_plan",
     "window_plan",

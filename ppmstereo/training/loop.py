@@ -548,7 +548,9 @@ def validate(model: nn.Module, cfg: DictConfig, device: torch.device) -> dict[st
         pred = windowed_inference(
             model, sample["left"].to(device), sample["right"].to(device),
             kernel_size=cfg.eval.kernel_size, stride=cfg.eval.stride, iters=cfg.model.test_iters,
+            windows=cfg.eval.windows,
         )
+        pred = pred.abs() if cfg.eval.abs_disparity else pred  # as evaluate.py scores it
         metrics = sequence_metrics(pred.cpu(), sample["disparity"], sample["valid"], tepe=cfg.eval.tepe)
         results.append((metrics, int(sample["left"].shape[0])))
     model.train(was_training)
