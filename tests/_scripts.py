@@ -1,6 +1,7 @@
 """Load a repository script (``scripts/*.py``, ``evaluate.py``) as a module, for tests."""
 
 import importlib.util
+import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -11,5 +12,6 @@ def load_script(relative_path: str, name: str) -> ModuleType:
     """Execute ``ROOT / relative_path`` as a fresh module called ``name`` and return it."""
     spec = importlib.util.spec_from_file_location(name, ROOT / relative_path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses look their module up while the class is created
     spec.loader.exec_module(module)
     return module

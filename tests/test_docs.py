@@ -1,0 +1,138 @@
+"""README and docs are executable: every link resolves, every command's files exist, its config
+composes and its arguments parse; and no figure of the README was lost when it moved to docs/.
+
+The commands are read from the ```bash blocks of README.md and docs/*.md. Placeholders a user
+fills in (PATH, DIR, CKPT, FILE, N, ...) are left out of the config composition; the arguments of
+the scripts are parsed as written. ``tests/data/readme_numbers.txt`` lists every number of the
+README as it stood before it became a front door (commit d7962ea, 737 lines); each must still
+appear in the README or in a page of docs/.
+"""
+
+import glob
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from _scripts import load_script
+from ppmstereo.cli import parse_config
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+PLACEHOLDER = re.compile(r"\b(PATH|DIR|CKPT|FILE|OUT|N|SITE_DIR)\b|\$|<")
+ENTRY = {"train.py": "configs/train/synthetic.yaml", "evaluate.py": "configs/eval/synthetic.yaml"}
+
+
+def _text(path: Path) -> str:
+    return path.read_text(encoding="utf-8")
+
+
+def _commands(path: Path) -> list[list[str]]:
+    """Shell commands of the page's ```bash blocks, as token lists (continuations joined)."""
+    out = []
+    for block in re.findall(r"```bash\n(.*?)```", _text(path), flags=re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            tokens = shlex.split(line, comments=True)
+            tokens = [t for t in tokens if t not in ("&", "wait")]
+            if tokens:
+                out.append(tokens)
+    return out
+
+
+def _all_commands() -> list[tuple[str, list[str]]]:
+    return [(p.name, c) for p in PAGES for c in _commands(p)]
+
+
+COMMANDS = _all_commands()
+
+
+def test_pages_have_commands():
+    assert len(COMMANDS) > 40
+    assert (ROOT / "docs").is_dir() and len(PAGES) >= 9
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a heading: lower case, punctuation dropped, spaces to hyphens."""
+    s = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return s.replace(" ", "-")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_links_resolve(page):
+    for target in re.findall(r"\]\(([^)\s]+)\)", _text(page)):
+        if re.match(r"[a-z]+://", target):
+            continue
+        file, _, anchor = target.partition("#")
+        dest = (page.parent / file).resolve() if file else page
+        assert dest.exists(), f"{page.name}: link to a missing file {target}"
+        if anchor and dest.suffix == ".md":
+            slugs = {_slug(h) for h in re.findall(r"^#+ (.+)$", _text(dest), flags=re.M)}
+            assert anchor in slugs, f"{page.name}: no heading for #{anchor} in {dest.name}"
+
+
+def _repo_paths(tokens: list[str]) -> list[str]:
+    return [t for t in tokens if re.match(r"(configs|scripts|tests|ppmstereo|docs)/", t) and not PLACEHOLDER.search(t)]
+
+
+@pytest.mark.parametrize("page,tokens", COMMANDS, ids=[f"{p}:{' '.join(c)[:60]}" for p, c in COMMANDS])
+def test_command_files_exist(page, tokens):
+    for path in _repo_paths(tokens):
+        matches = glob.glob(str(ROOT / path))
+        assert matches, f"{page}: {' '.join(tokens)} names {path}, which does not exist"
+
+
+TRAIN_EVAL = [(p, c) for p, c in COMMANDS if any(Path(t).name in ENTRY for t in c)]
+
+
+@pytest.mark.parametrize("page,tokens", TRAIN_EVAL, ids=[f"{p}:{' '.join(c)[:60]}" for p, c in TRAIN_EVAL])
+def test_train_and_evaluate_configs_compose(page, tokens):
+    i = next(i for i, t in enumerate(tokens) if Path(t).name in ENTRY)
+    args = tokens[i + 1:]
+    default = str(ROOT / ENTRY[Path(tokens[i]).name])
+    kept = [a for a in args if not PLACEHOLDER.search(a)]
+    if "--config" in args:
+        config = args[args.index("--config") + 1]
+        assert (ROOT / config).is_file(), f"{page}: no config {config}"
+        kept = [a for a in kept if a not in ("--config", config)]
+        kept = ["--config", str(ROOT / config), *kept]
+    cfg, _ = parse_config(kept, default, "docs test")
+    assert cfg.model is not None
+
+
+PARSERS = {
+    "ablate.py": lambda m, a: m.parse_args(a),
+    "bench_released.py": lambda m, a: m.parse_args(a),
+    "make_equivalence_grid.py": lambda m, a: m.parse_args(a),
+    "inspect_memory.py": lambda m, a: m.parse_args(a),
+    "profile_model.py": lambda m, a: m.parse_args(a),
+    "convert_checkpoint.py": lambda m, a: m.parse_args(a, m.ARCHS),
+}
+SCRIPT_CMDS = [(p, c) for p, c in COMMANDS if any(t.startswith("scripts/") and t.endswith(".py") for t in c)]
+
+
+@pytest.mark.parametrize("page,tokens", SCRIPT_CMDS, ids=[f"{p}:{' '.join(c)[:60]}" for p, c in SCRIPT_CMDS])
+def test_script_arguments_parse(page, tokens):
+    i = next(i for i, t in enumerate(tokens) if t.startswith("scripts/") and t.endswith(".py"))
+    script = Path(tokens[i]).name
+    assert (ROOT / tokens[i]).is_file(), f"{page}: no script {tokens[i]}"
+    args = []
+    for t in tokens[i + 1:]:
+        args += sorted(glob.glob(str(ROOT / t))) or [t] if "*" in t else [t]
+    if script == "demo.py":
+        from ppmstereo.demo.app import build_parser
+
+        build_parser().parse_args(args)
+    elif script in PARSERS:
+        PARSERS[script](load_script(f"scripts/{script}", script[:-3] + "_docs"), args)
+
+
+def _numbers(text: str) -> set[str]:
+    return set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", text))
+
+
+def test_no_figure_of_the_old_readme_was_lost():
+    old = set((ROOT / "tests" / "data" / "readme_numbers.txt").read_text().split())
+    now = _numbers("\n".join(_text(p) for p in PAGES))
+    missing = sorted(old - now, key=lambda s: float(s))
+    assert not missing, f"figures of the old README found nowhere now: {missing}"
