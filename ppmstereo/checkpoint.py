@@ -1,7 +1,10 @@
 """Self-describing, atomically written checkpoints: the one place that reads and writes them.
 
 Training, evaluation, the converter (:mod:`ppmstereo.convert`) and any demo go through this
-module; it sits below all of them and imports no model code at module level.
+module; it sits below all of them and imports no model code. The state-dict helpers it uses live in
+:mod:`ppmstereo.state_dict`; :func:`ppmstereo.model_loading.build_model_from_checkpoint` rebuilds a
+model from a checkpoint (the old name ``ppmstereo.checkpoint.build_model_from_checkpoint`` still
+works, with a deprecation warning).
 
 A checkpoint is a dict written with :func:`torch.save`::
 
@@ -21,25 +24,28 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Union
+from typing import Any, Mapping, Union
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
-from ppmstereo.cli import UserError
 from ppmstereo.config import ConfigError, config_from_dict
+from ppmstereo.errors import UserError
+from ppmstereo.state_dict import (  # noqa: F401 - re-exported: they were defined here
+    KEYS_SHOWN,
+    compare_state_dict,
+    describe_key_report,
+    format_keys,
+    strip_wrapper_prefixes,
+    unwrap_model,
+)
 
 FORMAT_TAG = "ppmstereo-checkpoint"
 FORMAT_VERSION = 1
 
 PathLike = Union[str, os.PathLike]
 
-# Prefixes added by wrappers: DistributedDataParallel ("module.") and torch.compile ("_orig_mod.").
-_WRAPPER_PREFIXES = ("module.", "_orig_mod.")
-
-# How many keys an error message shows of each kind before it only counts the rest.
-KEYS_SHOWN = 5
 
 
 class CheckpointError(UserError):
@@ -173,60 +179,6 @@ def stored_config(payload: Mapping[str, Any], path: PathLike = "<checkpoint>") -
 # ---- state dicts -------------------------------------------------------------------------------
 
 
-def unwrap_model(model: nn.Module) -> nn.Module:
-    """The bare model under DistributedDataParallel and/or torch.compile wrappers."""
-    while True:
-        if hasattr(model, "module") and isinstance(model.module, nn.Module):
-            model = model.module
-        elif hasattr(model, "_orig_mod") and isinstance(model._orig_mod, nn.Module):
-            model = model._orig_mod
-        else:
-            return model
-
-
-def strip_wrapper_prefixes(state: Mapping[str, Any]) -> dict:
-    """Drop DDP/compile prefixes so weights saved from a wrapped model load into a bare one."""
-    out = {}
-    for key, value in state.items():
-        changed = True
-        while changed:
-            changed = False
-            for prefix in _WRAPPER_PREFIXES:
-                if key.startswith(prefix):
-                    key, changed = key[len(prefix) :], True
-        out[key] = value
-    return out
-
-
-def compare_state_dict(model: nn.Module, state: Mapping[str, Any]) -> dict[str, list[str]]:
-    """Keys of ``state`` missing from / unexpected by ``model``, and keys with other shapes."""
-    own = model.state_dict()
-    mismatched = [
-        f"{k}: checkpoint {tuple(v.shape)} vs model {tuple(own[k].shape)}"
-        for k, v in state.items()
-        if k in own and hasattr(v, "shape") and tuple(v.shape) != tuple(own[k].shape)
-    ]
-    return {
-        "missing": sorted(k for k in own if k not in state),
-        "unexpected": sorted(k for k in state if k not in own),
-        "mismatched": sorted(mismatched),
-    }
-
-
-def format_keys(keys: Iterable[str], limit: int = KEYS_SHOWN) -> str:
-    """``"a, b, c"``, or the first ``limit`` keys and ``"... (N in all)"`` for long lists."""
-    keys = list(keys)
-    shown = ", ".join(keys[:limit])
-    return shown + (f", ... ({len(keys)} in all)" if len(keys) > limit else "")
-
-
-def describe_key_report(report: Mapping[str, list[str]], limit: int = KEYS_SHOWN) -> str:
-    """One line such as ``"2 missing [a, b]; 1 mismatched [c: checkpoint (3,) vs model (4,)]"``."""
-    return "; ".join(
-        f"{len(keys)} {kind} [{format_keys(keys, limit)}]" for kind, keys in report.items() if keys
-    )
-
-
 def load_state_dict_strict(model: nn.Module, state: Mapping[str, Any], source: str) -> None:
     """Load ``state`` into ``model`` (unwrapped) strictly, or raise a one-line error.
 
@@ -242,27 +194,6 @@ def load_state_dict_strict(model: nn.Module, state: Mapping[str, Any], source: s
     if any(report.values()):
         raise CheckpointError(f"{source} does not fit the model: {describe_key_report(report)}")
     bare.load_state_dict(state, strict=True)
-
-
-def build_model_from_checkpoint(
-    path: PathLike, device: Union[str, torch.device] = "cpu"
-) -> tuple[nn.Module, DictConfig]:
-    """Rebuild the model from the resolved config stored in the checkpoint, load its weights.
-
-    Works for training checkpoints and converted released weights alike. Weights are loaded
-    strictly: any missing, unexpected or mis-shaped tensor is a one-line :class:`CheckpointError`.
-
-    Returns:
-        The model on ``device`` in eval mode, and the stored (resolved, read-only) config.
-    """
-    from ppmstereo.model import build_model  # imported here: this module stays model-free
-
-    payload = load_checkpoint(path)
-    cfg = stored_config(payload, path)
-    model = build_model(cfg.model)
-    state = strip_wrapper_prefixes(payload["model"])
-    load_state_dict_strict(model, state, f"checkpoint {path} (weights vs its own config)")
-    return model.to(device).eval(), cfg
 
 
 # ---- fine-tuning init --------------------------------------------------------------------------
@@ -336,7 +267,6 @@ __all__ = [
     "FORMAT_VERSION",
     "KEYS_SHOWN",
     "CheckpointError",
-    "build_model_from_checkpoint",
     "compare_state_dict",
     "describe_key_report",
     "extract_state_dict",
@@ -353,3 +283,19 @@ __all__ = [
     "strip_wrapper_prefixes",
     "unwrap_model",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """``build_model_from_checkpoint`` moved to :mod:`ppmstereo.model_loading` (above the model)."""
+    if name == "build_model_from_checkpoint":
+        import warnings
+
+        from ppmstereo.model_loading import build_model_from_checkpoint
+
+        warnings.warn(
+            "ppmstereo.checkpoint.build_model_from_checkpoint moved to ppmstereo.model_loading; "
+            "the old name will be removed", DeprecationWarning, stacklevel=2,
+        )
+        return build_model_from_checkpoint
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+

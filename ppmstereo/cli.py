@@ -13,10 +13,7 @@ from typing import Callable, Optional, Sequence
 from omegaconf import DictConfig
 
 from ppmstereo.config import ConfigError, load_config
-
-
-class UserError(RuntimeError):
-    """An error caused by the user's input, reported as one line without a traceback."""
+from ppmstereo.errors import UserError  # noqa: F401 - re-exported: older code imports it from here
 
 
 USER_ERRORS: tuple[type[BaseException], ...] = (UserError, ConfigError, FileNotFoundError)

@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 # --------------------------------------------------------------------------------------------
-# Model (DESIGN.md §3). Defaults follow the paper; the released code's choices are options.
+# Model (paper §3; docs/paper_vs_code.md). Defaults follow the paper; the released code's choices are options.
 # --------------------------------------------------------------------------------------------
 
 
@@ -101,7 +101,7 @@ class MemoryConfig:
     pe: str = "learned"  # learned (interpolated) | sinusoid (released code)
     pe_frames: int = 5  # learned PE size = training clip length
     softmax_scale: str = "sqrt"  # sqrt (1/sqrt(D)) | official (c^-1/2 log_12000(2c))
-    # Initialisation (neither paper nor release specifies one; ours, issue 9). Weights loaded from
+    # Initialisation (neither paper nor release specifies one; ours; docs/memory.md). Weights loaded from
     # a checkpoint replace it, so it never changes a converted released network.
     qk_init: str = "default"  # default (PyTorch conv init, q and k independent) | tied (k rows = q rows)
     qk_init_gain: float = 1.0  # factor on the initial to_qk weights (logits scale with its square)
@@ -145,7 +145,7 @@ class LossConfig:
 
 
 # --------------------------------------------------------------------------------------------
-# Data (DESIGN.md §4)
+# Data (docs/data.md)
 # --------------------------------------------------------------------------------------------
 
 
@@ -284,7 +284,7 @@ class EvalConfig:
     sgbm_block_size: int = 5
     name: Optional[str] = None  # preset name for the output dir; default: the test dataset names
     baselines: bool = True  # method=model: also run sgbm, sgbm_plain for the comparison table
-    inference: str = "windowed"  # windowed (DESIGN.md §5) | streaming (carry memory across windows)
+    inference: str = "windowed"  # windowed (docs/protocol.md) | streaming (carry memory across windows)
     save_predictions: bool = False  # write predictions/<sequence>.npy (always for data without GT)
     memory_stats: bool = True  # windowed: record alpha, attention entropy, share, picks (result_eval.json)
     flush_denormal: bool = True  # CPU: flush denormal floats to zero (ppmstereo/runtime.py)

@@ -1,4 +1,4 @@
-"""Disparity sequence loss + confidence loss (paper §3.7, DESIGN.md §3 item 7).
+"""Disparity sequence loss + confidence loss (paper §3.7; docs/paper_vs_code.md).
 
 With N predictions d^1..d^N (all iterations of all scales, full resolution) and valid pixels
 ``V`` (given mask & finite GT & 0 < d < max_disparity), all frames pooled:

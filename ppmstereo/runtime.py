@@ -1,4 +1,10 @@
-"""Process-wide CPU float settings shared by training, evaluation and the demo.
+"""Runtime choices shared by training, evaluation, the demo and the scripts.
+
+* :func:`resolve_device`: ``auto`` / ``cpu`` / ``cuda`` / ``cuda:N`` to a device, with one-line
+  errors that name the option;
+* :func:`autocast_dtype`, :func:`autocast`: the ``none`` / ``bf16`` / ``fp16`` precision keys;
+* :func:`newest_checkpoint`: the newest ``<runs>/*/checkpoints/last.pt``;
+* :func:`flush_denormals`: process-wide CPU float settings.
 
 Denormal floats (|x| < 1.2e-38) take a slow microcode path on x86 CPUs, 10-100x slower per
 operation. A network's activations and gradients drift into that range as it trains: measured on
@@ -18,13 +24,77 @@ not flushing. GPUs flush in their own kernels; the setting is CPU-only.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import glob
 import os
 from contextlib import contextmanager
-from typing import Any, Iterator, Optional
+from pathlib import Path
+from typing import Any, Iterator, Optional, Union
 
 import torch
+
+from ppmstereo.errors import UserError
+
+AMP_MODES = ("none", "bf16", "fp16")
+_AMP_DTYPES = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def resolve_device(name: str, local_rank: int = 0, option: str = "device") -> torch.device:
+    """``auto`` -> this process's GPU (``cuda:<local_rank>``) when CUDA is available, else the CPU;
+    ``cuda`` -> ``cuda:<local_rank>``; ``cpu`` and ``cuda:N`` as given.
+
+    Raises:
+        UserError: naming ``option`` (e.g. ``train.device``, ``--device``) for a name that is not a
+            device, or CUDA asked for where there is none.
+    """
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise UserError(f"{option}={name!r} is not a device; expected auto, cpu, cuda or cuda:N") from None
+    if device.type not in ("cpu", "cuda"):
+        raise UserError(f"{option}={name!r}: expected auto, cpu, cuda or cuda:N")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise UserError(f"{option}={name} but CUDA is not available; use {option}=cpu")
+        if device.index is None:
+            device = torch.device("cuda", local_rank)
+    return device
+
+
+def autocast_dtype(amp: str, option: str = "amp") -> Optional[torch.dtype]:
+    """The autocast dtype of a precision key: ``none`` -> None (fp32), ``bf16``, ``fp16``."""
+    if amp not in _AMP_DTYPES:
+        raise UserError(f"{option} must be one of {AMP_MODES}, got {amp!r}")
+    return _AMP_DTYPES[amp]
+
+
+def autocast(device: torch.device, amp: str, option: str = "amp") -> contextlib.AbstractContextManager:
+    """The autocast context of precision ``amp`` on ``device`` (a no-op for ``none``).
+
+    fp16 autocast is CUDA-only here (its CPU kernels are incomplete and need a grad scaler).
+    """
+    dtype = autocast_dtype(amp, option)
+    if dtype is None:
+        return contextlib.nullcontext()
+    if dtype is torch.float16 and device.type != "cuda":
+        raise UserError(f"{option}=fp16 needs a CUDA device; use bf16 or none on CPU")
+    return torch.autocast(device_type=device.type, dtype=dtype)
+
+
+def newest_checkpoint(runs_dir: Union[str, Path] = "runs", hint: str = "or pass checkpoint=PATH") -> Path:
+    """The newest ``<runs_dir>/*/checkpoints/last.pt`` by modification time.
+
+    Raises:
+        UserError: naming the folder (and ``hint``, how to name a checkpoint instead) when there is none.
+    """
+    runs_dir = Path(runs_dir)
+    found = sorted(runs_dir.glob("*/checkpoints/last.pt"), key=lambda p: p.stat().st_mtime)
+    if not found:
+        raise UserError(f"no checkpoint found under {runs_dir}/*/checkpoints/last.pt; run train.py first {hint}")
+    return found[-1]
 
 _depth = 0  # open flush_denormals blocks that turned flushing on (PyTorch has no getter)
 _GOMP: Any = None  # libgomp handle, False once known to be absent
@@ -82,4 +152,4 @@ def flush_denormals(enabled: bool = True) -> Iterator[bool]:
             _set_every_thread(False)
 
 
-__all__ = ["flush_denormals"]
+__all__ = ["AMP_MODES", "autocast", "autocast_dtype", "flush_denormals", "newest_checkpoint", "resolve_device"]

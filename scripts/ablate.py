@@ -1,4 +1,4 @@
-"""Train and evaluate memory ablations; print a table in the paper's format (issue 5, Tables 2-5).
+"""Train and evaluate memory ablations; print a table in the paper's format (Tables 2-5).
 
     python scripts/ablate.py configs/ablation/buffer_*.yaml --steps 300
     python scripts/ablate.py configs/ablation/k*.yaml --steps 300 --out runs/ablation_k \
@@ -28,7 +28,7 @@ of configs split over two processes that ran side by side.
 
 Columns follow the paper's Sintel tables: δ3px (% of pixels with EPE > 3), TEPE, δt1px and
 δt3px (% of temporal errors > 1 / 3 px), plus EPE so that TEPE is never read alone, and the
-TEPE of an all-zero prediction as a reference row (DESIGN.md §5).
+TEPE of an all-zero prediction as a reference row (docs/protocol.md).
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from ppmstereo.config import load_config
+from ppmstereo.runtime import resolve_device
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_BASE = REPO / "configs" / "train" / "synthetic.yaml"
@@ -69,7 +70,8 @@ SEEDED_COLUMNS = (
     ("δ3px", "disp_epe_bad_3px", "{:.2f}"),
     ("δt3px", "disp_temp_epe_bad_3px", "{:.2f}"),
 )
-#: the goal of issue 9: lower than the reference on these by more than twice the larger seed std
+#: the goal of the seeded ablation (docs/results.md): lower than the reference on these by more
+#: than twice the larger seed std
 CRITERION_KEYS = (("TEPE", "disp_temp_epe_mean"), ("EPE deg.", "disp_epe_degraded_mean"))
 
 
@@ -104,18 +106,12 @@ def compose_config(
         return load_config(str(combo), [*fixed, *overrides, *extra])
 
 
-def _device(name: str) -> torch.device:
-    if name == "cpu" or (name == "auto" and not torch.cuda.is_available()):
-        return torch.device("cpu")
-    return torch.device("cuda")
-
-
 def measure_model(checkpoint: Path, cfg: DictConfig, frames: int, height: int, width: int) -> dict[str, float]:
     """Parameter count (M) and windowed-inference time per frame (ms) on a random clip."""
     from ppmstereo.evaluation.inference import windowed_inference
-    from ppmstereo.checkpoint import build_model_from_checkpoint
+    from ppmstereo.model_loading import build_model_from_checkpoint
 
-    device = _device(cfg.eval.device)
+    device = resolve_device(cfg.eval.device, option="eval.device")
     model, _ = build_model_from_checkpoint(checkpoint, device)
     params = sum(p.numel() for p in model.parameters()) / 1e6
     gen = torch.Generator().manual_seed(0)

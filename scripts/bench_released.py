@@ -161,7 +161,7 @@ Forward = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (left, right) 
 
 
 def _ours(arch: str, work: Path, iters: int) -> tuple[torch.nn.Module, Forward]:
-    from ppmstereo.checkpoint import build_model_from_checkpoint
+    from ppmstereo.model_loading import build_model_from_checkpoint
 
     model, _ = build_model_from_checkpoint(work / f"{arch}_ours.pt")
     model.eval()

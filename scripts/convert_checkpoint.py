@@ -7,7 +7,7 @@ Every released tensor is mapped exactly once onto the preset ``configs/model/<ar
 (except the documented stored-but-unused ones), strictly; the output holds the resolved config
 and a ``converted_from`` record (file name, SHA-256, architecture, manifest), and loads with
 ``python evaluate.py checkpoint=OUT``, ``train.init_weights=OUT`` and
-``ppmstereo.checkpoint.build_model_from_checkpoint(OUT)``. Errors are one line, exit code 2.
+``ppmstereo.model_loading.build_model_from_checkpoint(OUT)``. Errors are one line, exit code 2.
 """
 
 from __future__ import annotations

@@ -60,7 +60,7 @@ def load(args: argparse.Namespace) -> tuple[torch.nn.Module, Any]:
     """The model and the config whose data and eval sections apply."""
     from omegaconf import OmegaConf
 
-    from ppmstereo.checkpoint import build_model_from_checkpoint
+    from ppmstereo.model_loading import build_model_from_checkpoint
     from ppmstereo.config import load_config
     from ppmstereo.model import build_model
 

@@ -183,7 +183,7 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
 def drive(args: argparse.Namespace) -> int:
     roots = {arch: released_root(arch, args.released_ppm if arch == "ppmstereo_official" else args.released_ds)
              for arch in args.networks}
-    from ppmstereo.checkpoint import build_model_from_checkpoint
+    from ppmstereo.model_loading import build_model_from_checkpoint
     from ppmstereo.convert.api import ARCHS, convert_checkpoint
     from ppmstereo.convert.rule_weights import save_rule_checkpoint
     from ppmstereo.machine import machine_summary, matmul_rate

@@ -1,4 +1,4 @@
-"""Does the memory read-out get a learning signal at initialisation? (issue 9)
+"""Does the memory read-out get a learning signal at initialisation?
 
     python scripts/probe_memory_init.py                      # the variants below, 8 batches each
     python scripts/probe_memory_init.py --variant "mine:model.memory.qk_init=tied,model.memory.qk_init_gain=3"

@@ -25,6 +25,7 @@ import torch
 import torch.utils.flop_counter as fc
 
 from ppmstereo.config import load_config
+from ppmstereo.runtime import resolve_device
 from ppmstereo.memory import build_memory
 from ppmstereo.model import SCALES, build_model
 
@@ -192,11 +193,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     if args.memory_scaling:
         memory_scaling(args)
         return
-    if args.device == "auto":
-        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    else:
-        device = torch.device(args.device)
-    profile(args, device)
+    profile(args, resolve_device(args.device, option="--device"))
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from ppmstereo.checkpoint import build_model_from_checkpoint
+from ppmstereo.model_loading import build_model_from_checkpoint
 from ppmstereo.convert.api import ARCHS
 from ppmstereo.convert.rule_weights import save_rule_checkpoint
 

@@ -8,11 +8,10 @@ import torch
 from torch import nn
 
 import ppmstereo.checkpoint as ckpt
-import ppmstereo.model
+import ppmstereo.model_loading
 import ppmstereo.training.checkpoint as training_ckpt
 from ppmstereo.checkpoint import (
     CheckpointError,
-    build_model_from_checkpoint,
     format_keys,
     load_checkpoint,
     load_pretrained,
@@ -21,7 +20,8 @@ from ppmstereo.checkpoint import (
     save_model_checkpoint,
     unwrap_model,
 )
-from ppmstereo.cli import UserError
+from ppmstereo.errors import UserError
+from ppmstereo.model_loading import build_model_from_checkpoint
 from ppmstereo.config import load_config
 from ppmstereo.training.checkpoint import capture_rng_state, restore_rng_state
 
@@ -133,7 +133,6 @@ def test_old_import_path_re_exports_the_same_functions():
     for name in (
         "save_checkpoint",
         "load_checkpoint",
-        "build_model_from_checkpoint",
         "load_pretrained",
         "CheckpointError",
         "unwrap_model",
@@ -141,6 +140,14 @@ def test_old_import_path_re_exports_the_same_functions():
         "stored_config",
     ):
         assert getattr(training_ckpt, name) is getattr(ckpt, name), name
+
+
+def test_build_model_from_checkpoint_moved_above_the_model_with_a_warning():
+    with pytest.warns(DeprecationWarning, match="ppmstereo.model_loading"):
+        old = ckpt.build_model_from_checkpoint
+    assert old is build_model_from_checkpoint
+    with pytest.raises(AttributeError):
+        ckpt.no_such_name
 
 
 def _one_line(exc_info) -> str:
@@ -187,7 +194,7 @@ def _tiny_cfg():
 
 def test_model_checkpoint_round_trip_and_strict_rebuild(tmp_path, monkeypatch):
     """save_model_checkpoint -> build_model_from_checkpoint, with a stand-in builder."""
-    monkeypatch.setattr(ppmstereo.model, "build_model", lambda model_cfg: _Small())
+    monkeypatch.setattr(ppmstereo.model_loading, "build_model", lambda model_cfg: _Small())
     cfg = _tiny_cfg()
     src = _Small()
     path = save_model_checkpoint(

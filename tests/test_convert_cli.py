@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from ppmstereo.checkpoint import build_model_from_checkpoint, load_checkpoint, load_pretrained
+from ppmstereo.checkpoint import load_checkpoint, load_pretrained
+from ppmstereo.model_loading import build_model_from_checkpoint
 from ppmstereo.config import load_config
 from ppmstereo.convert.api import ARCHS, Architecture, convert_checkpoint
 from ppmstereo.convert.errors import ConversionError

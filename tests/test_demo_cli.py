@@ -91,7 +91,7 @@ def test_windowed_folder_equals_windowed_inference(tmp_path, checkpoint, video):
     assert _numbers(out / "disparity") == list(range(6))  # none lost, none twice
     got = np.stack([np.load(out / "disparity" / f"{i:06d}.npy") for i in range(6)])
     assert got.dtype == np.float32 and got.shape == (6, H, W)
-    from ppmstereo.checkpoint import build_model_from_checkpoint
+    from ppmstereo.model_loading import build_model_from_checkpoint
 
     model, _ = build_model_from_checkpoint(checkpoint)
     ref = windowed_inference(model, _tensor(left), _tensor(right), kernel_size=4, iters=1)
@@ -123,7 +123,7 @@ def test_streaming_folder_equals_streaming_inference(tmp_path, checkpoint, video
          "--checkpoint", str(checkpoint), "--out", str(out), "--mode", "streaming", "--window", "3",
          "--window-stride", "2", "--iters", "1", "--no-progress", "--no-video"])
     got = np.stack([np.load(out / "disparity" / f"{i:06d}.npy") for i in range(4)])
-    from ppmstereo.checkpoint import build_model_from_checkpoint
+    from ppmstereo.model_loading import build_model_from_checkpoint
 
     model, _ = build_model_from_checkpoint(checkpoint)
     ref = streaming_inference(model, _tensor(left[:4]), _tensor(right[:4]), kernel_size=3, stride=2, iters=1)

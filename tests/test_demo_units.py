@@ -211,5 +211,5 @@ def test_missing_checkpoint_says_what_to_do(tmp_path, monkeypatch):
     from ppmstereo.demo.app import run
 
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(DemoError, match=r"no checkpoint under runs/\*/checkpoints/last.pt; train one"):
+    with pytest.raises(DemoError, match=r"no checkpoint found under runs/\*/checkpoints/last.pt; run train.py first or pass --checkpoint"):
         run(["--no-progress"])

@@ -136,3 +136,19 @@ def test_no_figure_of_the_old_readme_was_lost():
     now = _numbers("\n".join(_text(p) for p in PAGES))
     missing = sorted(old - now, key=lambda s: float(s))
     assert not missing, f"figures of the old README found nowhere now: {missing}"
+
+
+def test_the_repository_cites_only_what_ships():
+    """Code, configs, scripts and tests cite the paper, the release's behaviour or docs/, never
+    files or issue numbers that do not ship with the repository."""
+    pattern = re.compile(r"DESIGN\.md|STYLE\.md|\.\./shared|\bissues? \d+\b|\(issue\b")
+    found = []
+    for folder in ("ppmstereo", "configs", "scripts", "tests", "docs"):
+        for path in sorted((ROOT / folder).rglob("*")):
+            if path.suffix in (".py", ".yaml", ".md", ".txt") and path.name != "test_docs.py":
+                for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+                    if pattern.search(line):
+                        found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
+    for path in (ROOT / "README.md", ROOT / "train.py", ROOT / "evaluate.py"):
+        found += [f"{path.name}: {line}" for line in _text(path).splitlines() if pattern.search(line)]
+    assert not found, "\n".join(found)

@@ -12,7 +12,8 @@ from omegaconf import OmegaConf
 
 from ppmstereo.cli import UserError, run_cli
 from ppmstereo.config import load_config
-from ppmstereo.evaluation.evaluator import find_latest_checkpoint, run_evaluation
+from ppmstereo.evaluation.evaluator import run_evaluation
+from ppmstereo.runtime import newest_checkpoint as find_latest_checkpoint
 from ppmstereo.evaluation.sgbm import SGBMBaseline, fill_row_holes
 
 from _scripts import load_script

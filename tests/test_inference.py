@@ -1,4 +1,4 @@
-"""Windowed inference: padding, window plan and stitching (DESIGN.md §5), streaming."""
+"""Windowed inference: padding, window plan and stitching (docs/protocol.md), streaming."""
 
 from types import SimpleNamespace
 
@@ -6,6 +6,7 @@ import pytest
 import torch
 from torch import nn
 
+from ppmstereo.errors import UserError
 from ppmstereo.evaluation.inference import (
     InputPadder,
     carry_memory_states,
@@ -46,7 +47,7 @@ def _video(num_frames: int, h: int = 20, w: int = 30) -> torch.Tensor:
 
 
 def _design_window_start(t: int, num_frames: int) -> int:
-    """Which window DESIGN.md §5 / DynamicStereo's forward_batch_test takes frame t from
+    """Which window DynamicStereo's forward_batch_test takes frame t from
     (kernel 20, stride 10): written independently of window_plan. A clip of exactly 20 frames is
     windowed like a longer one, as in both releases."""
     if num_frames < 20 or t < 15:
@@ -175,7 +176,7 @@ def test_unpadded_output_is_aligned_with_input():
     assert torch.equal(out, left[:, 1:2])
     out_bf16 = windowed_inference(Identity(), left[:3], left[:3], amp="bf16")
     assert out_bf16.dtype == torch.float32 and out_bf16.shape == (3, 1, 37, 50)
-    with pytest.raises(ValueError, match="amp"):
+    with pytest.raises(UserError, match="amp"):
         windowed_inference(Identity(), left[:3], left[:3], amp="int8")
 
 

@@ -1,4 +1,4 @@
-"""Memory policies (issue 5): kept/evicted frames on scripted writes and reads, protection,
+"""Memory policies (the paper's Table 2): kept/evicted frames on scripted writes and reads, protection,
 statistics, determinism of ``random``."""
 
 import math

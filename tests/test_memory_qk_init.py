@@ -1,4 +1,4 @@
-"""Initialisation of the read-out's to_qk and temporal PE (ours, issue 9): the config keys, what they
+"""Initialisation of the read-out's to_qk and temporal PE (ours; docs/memory.md): the config keys, what they
 do to the weights and to the attention entropy at init, and that the released preset keeps the
 default (a converted checkpoint overwrites any init anyway)."""
 

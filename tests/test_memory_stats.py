@@ -1,4 +1,4 @@
-"""Read-out diagnostics (issue 9): exact probed attention rows, share, picks, and that they are
+"""Read-out diagnostics: exact probed attention rows, share, picks, and that they are
 computed only when a state asks for them and never change the read-out."""
 
 import math

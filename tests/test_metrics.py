@@ -1,4 +1,4 @@
-"""Metrics against hand-computed values (DynamicStereo definitions, DESIGN.md §5)."""
+"""Metrics against hand-computed values (DynamicStereo definitions, docs/protocol.md)."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Metric edge cases that hand-computed integer errors cannot tell apart (DESIGN.md §5).
+"""Metric edge cases that hand-computed integer errors cannot tell apart (docs/protocol.md).
 
 Each test names the code change it exists to catch: bad-k rates at the threshold itself, the
 TEPE pair mask on either frame of the pair, the float validity threshold, and the evaluator's

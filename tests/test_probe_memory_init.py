@@ -22,7 +22,7 @@ def test_released_init_is_uniform_and_tied_gain_is_not(tmp_path):
     assert set(report) == {"released", "ours"}
     for scale in ("1/16", "1/8", "1/4"):
         released, ours = report["released"][scale], report["ours"][scale]
-        assert released["entropy"] > 0.999  # uniform attention: the bootstrap problem of issue 9
+        assert released["entropy"] > 0.999  # uniform attention: the bootstrap problem of the released init
         assert ours["entropy"] < released["entropy"] - 0.05
         assert ours["logit_std"] > 10 * released["logit_std"]
         for r in (released, ours):

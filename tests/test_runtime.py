@@ -1,4 +1,5 @@
-"""CPU denormal flushing (ppmstereo/runtime.py): on inside the block, PyTorch's default after."""
+"""ppmstereo/runtime.py: CPU denormal flushing (on inside the block, PyTorch's default after), device
+resolution and the autocast modes."""
 
 import pytest
 import torch
@@ -68,3 +69,33 @@ def test_restored_after_an_error():
 def test_config_keys_default_on():
     cfg = load_config("configs/train/synthetic.yaml")
     assert cfg.train.flush_denormal is True and cfg.eval.flush_denormal is True
+
+
+def test_device_resolution_names_the_option():
+    from ppmstereo.errors import UserError
+    from ppmstereo.runtime import resolve_device
+
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(UserError, match=r"train\.device='gpu0' is not a device"):
+        resolve_device("gpu0", option="train.device")
+    with pytest.raises(UserError, match=r"--device='meta'"):
+        resolve_device("meta", option="--device")
+    if not torch.cuda.is_available():
+        with pytest.raises(UserError, match=r"eval\.device=cuda:1 but CUDA is not available; use eval\.device=cpu"):
+            resolve_device("cuda:1", option="eval.device")
+
+
+def test_autocast_modes():
+    from ppmstereo.errors import UserError
+    from ppmstereo.runtime import autocast
+
+    x = torch.randn(4, 4)
+    with autocast(torch.device("cpu"), "none"):
+        assert (x @ x).dtype == torch.float32
+    with autocast(torch.device("cpu"), "bf16"):
+        assert (x @ x).dtype == torch.bfloat16
+    with pytest.raises(UserError, match="eval.amp=fp16 needs a CUDA device"):
+        autocast(torch.device("cpu"), "fp16", option="eval.amp")
+    with pytest.raises(UserError, match=r"eval\.amp must be one of"):
+        autocast(torch.device("cpu"), "fp8", option="eval.amp")

@@ -13,9 +13,9 @@ import torch
 import ppmstereo.losses
 from ppmstereo.config import load_config
 from ppmstereo.training import run_training
+from ppmstereo.model_loading import build_model_from_checkpoint
 from ppmstereo.training.checkpoint import (
     CheckpointError,
-    build_model_from_checkpoint,
     load_checkpoint,
     save_checkpoint,
 )

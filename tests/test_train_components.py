@@ -7,8 +7,9 @@ from torch import nn
 
 from ppmstereo.training.distributed import ResumableShardSampler, parameter_digest
 from ppmstereo.training.logging import colorize, visual_summary
+from ppmstereo.errors import UserError
+from ppmstereo.runtime import autocast_dtype
 from ppmstereo.training.optim import (
-    autocast_dtype,
     build_grad_scaler,
     build_optimizer,
     build_scheduler,
@@ -60,8 +61,8 @@ def test_optimizer_and_one_cycle_schedule():
 
 def test_amp_settings():
     assert autocast_dtype("none") is None and autocast_dtype("bf16") is torch.bfloat16
-    with pytest.raises(ValueError, match="train.amp"):
-        autocast_dtype("fp8")
+    with pytest.raises(UserError, match="train.amp"):
+        autocast_dtype("fp8", option="train.amp")
     assert build_grad_scaler("bf16", torch.device("cpu")) is None
     assert build_grad_scaler("fp16", torch.device("cpu")) is not None
 

@@ -1,4 +1,4 @@
-# Ours vs released initialisation of the read-out (issue 9): PPM with PyTorch's default conv init
+# Ours vs released initialisation of the read-out: PPM with PyTorch's default conv init
 # for to_qk and to_v, as in the release (the tiny preset ties q/k at 10x and sets v = F_cost).
 model:
   memory:

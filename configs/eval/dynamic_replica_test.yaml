@@ -1,5 +1,5 @@
 # Dynamic Replica test split, the first 150 frames of each sequence, full resolution 1280x720
-# (padded to 1280x736), k=20, N=20, fp32: the paper's protocol (DESIGN.md §5).
+# (padded to 1280x736), k=20, N=20, fp32: the paper's protocol (docs/protocol.md).
 # Paper columns: δ1px, TEPE, δt1px, δt3px (EPE always shown too).
 #   python evaluate.py --config configs/eval/dynamic_replica_test.yaml checkpoint=PATH
 base: [../data/dynamic_replica.yaml]

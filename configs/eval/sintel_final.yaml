@@ -1,4 +1,4 @@
-# Sintel stereo, final pass: all 23 training scenes, whole sequences, 1024x436 (DESIGN.md §5).
+# Sintel stereo, final pass: all 23 training scenes, whole sequences, 1024x436 (docs/protocol.md).
 # Paper columns: δ3px, TEPE, δt1px, δt3px (EPE always shown too).
 #   python evaluate.py --config configs/eval/sintel_final.yaml checkpoint=PATH data.roots.sintel=DIR
 base: [../data/sintel.yaml]

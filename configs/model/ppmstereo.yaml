@@ -1,4 +1,4 @@
-# PPMStereo as in the paper: the released network (DynamicStereo's backbone + PPM, DESIGN.md §3)
+# PPMStereo as in the paper: the released network (DynamicStereo's backbone + PPM, paper §3)
 # with the paper's PPM formulas. The sizes are spelled out so that this file documents the preset.
 # The extra context encoder is the release's frozen ConvNeXt-V2-Tiny + FPN; to train from scratch
 # give it local weights: model.context.weights=/path/to/convnextv2_tiny.pt (never downloaded), or

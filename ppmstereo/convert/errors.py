@@ -1,6 +1,6 @@
 """The converter's error type."""
 
-from ppmstereo.cli import UserError
+from ppmstereo.errors import UserError
 
 
 class ConversionError(UserError):

@@ -1,4 +1,4 @@
-"""Data: one sample contract, file formats, datasets, augmentation (DESIGN.md §4).
+"""Data: one sample contract, file formats, datasets, augmentation (docs/data.md).
 
 ``build_dataset(cfg.data, split)`` builds a configured mixture; ``collate_stereo`` stacks
 samples into a :class:`StereoVideoBatch`.

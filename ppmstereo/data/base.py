@@ -1,4 +1,4 @@
-"""The one dataset contract (DESIGN.md §4), the typed batch and its collate function.
+"""The one dataset contract (docs/data.md), the typed batch and its collate function.
 
 Every dataset yields a *sample*: a dict of torch tensors
 

@@ -1,4 +1,4 @@
-"""File formats of the stereo datasets (DESIGN.md §4), with readers and writers.
+"""File formats of the stereo datasets (docs/data.md), with readers and writers.
 
 - PFM (SceneFlow disparity): header ``Pf`` (grey) / ``PF`` (colour), ``W H``, scale (negative =
   little-endian), float32 rows stored bottom-to-top.

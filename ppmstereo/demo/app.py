@@ -29,7 +29,8 @@ from ppmstereo.demo.rectification import rectification_warnings
 from ppmstereo.demo.runner import MODES, predict_video, processing_size
 from ppmstereo.demo.visualize import write_video
 from ppmstereo.demo.weights import SYNTHETIC_NOTE, load_model, newest_checkpoint
-from ppmstereo.evaluation.inference import AMP_MODES
+from ppmstereo.errors import UserError
+from ppmstereo.runtime import AMP_MODES, resolve_device
 from ppmstereo.runtime import flush_denormals
 
 SYNTHETIC_FRAMES = 30
@@ -79,15 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise DemoError(f"--device {name!r} is not a device (auto, cpu, cuda, cuda:N)") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise DemoError(f"--device {name} but CUDA is not available; use --device cpu")
-    return device
+        return resolve_device(name, option="--device")
+    except UserError as exc:
+        raise DemoError(str(exc)) from None
 
 
 def _synthetic_source(cfg: Any, frames: int) -> tuple[StereoSource, np.ndarray]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ppmstereo.cli import UserError
+from ppmstereo.errors import UserError
 
 
 class DemoError(UserError):

@@ -6,7 +6,7 @@ far as the current window needs, keeps at most one window of frames, runs each w
 order, as soon as its window is done. So memory does not grow with the video's length.
 
 - ``windowed``: :func:`~ppmstereo.evaluation.inference.window_plan`, the paper's protocol
-  (windows of 20, stride 10, DESIGN.md §5); the same numbers as
+  (windows of 20, stride 10, docs/protocol.md); the same numbers as
   :func:`~ppmstereo.evaluation.inference.windowed_inference` on the same frames.
 - ``streaming``: :func:`~ppmstereo.evaluation.inference.streaming_plan` with the memory state
   carried (and re-indexed) from window to window, as

@@ -9,8 +9,11 @@ from typing import Any, Optional, Union
 import torch
 from torch import nn
 
-from ppmstereo.checkpoint import build_model_from_checkpoint, load_checkpoint
+from ppmstereo.checkpoint import load_checkpoint
 from ppmstereo.demo.errors import DemoError
+from ppmstereo.errors import UserError
+from ppmstereo.model_loading import build_model_from_checkpoint
+from ppmstereo.runtime import newest_checkpoint as runtime_newest_checkpoint
 
 PathLike = Union[str, Path]
 
@@ -21,19 +24,15 @@ SYNTHETIC_NOTE = (
 
 
 def newest_checkpoint(runs_dir: PathLike = "runs") -> Path:
-    """The newest ``<runs_dir>/*/checkpoints/last.pt`` by modification time.
+    """The newest ``<runs_dir>/*/checkpoints/last.pt`` (``ppmstereo.runtime.newest_checkpoint``).
 
     Raises:
         DemoError: naming the folder when there is none.
     """
-    runs_dir = Path(runs_dir)
-    found = sorted(runs_dir.glob("*/checkpoints/last.pt"), key=lambda p: p.stat().st_mtime)
-    if not found:
-        raise DemoError(
-            f"no checkpoint under {runs_dir}/*/checkpoints/last.pt; train one (python train.py) "
-            "or pass --checkpoint PATH"
-        )
-    return found[-1]
+    try:
+        return runtime_newest_checkpoint(runs_dir, hint="or pass --checkpoint PATH")
+    except UserError as exc:
+        raise DemoError(str(exc)) from None
 
 
 def training_datasets(cfg: Any) -> list[str]:

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ppmstereo.checkpoint import compare_state_dict, describe_key_report
+from ppmstereo.state_dict import compare_state_dict, describe_key_report
 
 
 TINY_DIMS = (96, 192, 384, 768)

@@ -1,4 +1,4 @@
-"""Evaluation (DESIGN.md §5): the paper's protocol, shared by validation and ``evaluate.py``.
+"""Evaluation (docs/protocol.md): the paper's protocol, shared by validation and ``evaluate.py``.
 
 - :mod:`~ppmstereo.evaluation.metrics`: ``sequence_metrics``, ``aggregate`` (pure functions).
 - :mod:`~ppmstereo.evaluation.inference`: ``InputPadder``, ``window_plan``,

@@ -2,9 +2,8 @@
 
 Every method (the learned model, SGBM fair/plain, the all-zero prediction) is a *predictor*
 ``(T, 3, H, W), (T, 3, H, W) -> (T, 1, H, W)`` and goes through the same loop
-(:func:`evaluate_predictor`), so baselines and the model are measured identically
-(STYLE.md rule 13). For each sequence with ground truth the loop also scores the zero
-prediction, the reference TEPE must be read against (DESIGN.md §5).
+(:func:`evaluate_predictor`), so baselines and the model are measured identically. For each
+sequence with ground truth the loop also scores the zero prediction, the reference TEPE must be read against (docs/protocol.md).
 
 Outputs in the output directory: ``result_eval.json`` (per-sequence and aggregate metrics) and
 ``results.md`` (the same as markdown tables). :func:`evaluate_with_baselines` adds the
@@ -26,7 +25,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from ppmstereo.cli import UserError
+from ppmstereo.errors import UserError
+from ppmstereo.runtime import newest_checkpoint, resolve_device
 from ppmstereo.evaluation.inference import (
     Predictor,
     WINDOW_MODES,
@@ -65,35 +65,10 @@ METHOD_LABELS = {
 # --------------------------------------------------------------------------------------------
 
 
-def resolve_device(name: str) -> torch.device:
-    """``auto`` -> CUDA when available, else CPU; anything else as given."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError(f"eval.device={name} but CUDA is not available; use eval.device=cpu")
-    return torch.device(name)
-
-
-def find_latest_checkpoint(run_dir: str | Path) -> Path:
-    """The newest ``<run_dir>/*/checkpoints/last.pt`` by modification time.
-
-    Raises:
-        UserError: naming the directory when there is none.
-    """
-    run_dir = Path(run_dir)
-    candidates = sorted(run_dir.glob("*/checkpoints/last.pt"), key=lambda p: p.stat().st_mtime)
-    if not candidates:
-        raise UserError(
-            f"no checkpoint found under {run_dir}/*/checkpoints/last.pt; run train.py first "
-            "or pass checkpoint=PATH"
-        )
-    return candidates[-1]
-
-
 def resolve_checkpoint(cfg: DictConfig) -> Path:
     """``cfg.checkpoint`` (which must exist) or, when unset, the newest run's ``last.pt``."""
     if cfg.checkpoint is None:
-        return find_latest_checkpoint(cfg.run.dir)
+        return newest_checkpoint(cfg.run.dir)
     path = Path(cfg.checkpoint)
     if not path.is_file():
         raise UserError(f"checkpoint not found: {path}")
@@ -105,7 +80,7 @@ def build_predictor(cfg: DictConfig, device: torch.device, checkpoint: Optional[
     ev = cfg.eval
     method = ev.method
     if method == "model":
-        from ppmstereo.checkpoint import build_model_from_checkpoint
+        from ppmstereo.model_loading import build_model_from_checkpoint
 
         model, _ = build_model_from_checkpoint(checkpoint, device)
         if ev.inference == "streaming":
@@ -132,7 +107,7 @@ def build_predictor(cfg: DictConfig, device: torch.device, checkpoint: Optional[
 
 
 class MemoryStatsPredictor:
-    """Windowed inference that also records the memory's read-out diagnostics (issue 9).
+    """Windowed inference that also records the memory's read-out diagnostics.
 
     The predictions are those of :func:`windowed_inference`; :meth:`pop_memory` returns the
     per-scale summary (``ppmstereo.memory.stats.summarize_states``, averaged over the windows) of
@@ -246,7 +221,7 @@ def evaluate_predictor(
     Args:
         predictor: ``(T, 3, H, W), (T, 3, H, W) -> (T, 1, H, W)``.
         dataset: indexable samples with ``left``, ``right`` and optionally ``disparity``,
-            ``valid``, ``meta`` (DESIGN.md §4).
+            ``valid``, ``meta`` (docs/data.md).
         tepe: passed to :func:`sequence_metrics`.
         max_sequences: evaluate only the first n sequences (-1 = all).
         prediction_dir: where predictions are saved as ``<name>.npy`` (float16, ``(T, H, W)``):
@@ -322,7 +297,7 @@ def _safe_name(name: str) -> str:
 
 
 def paper_columns(dataset_names: Sequence[str], tepe: str = "signed") -> list[tuple[str, str]]:
-    """``(label, key)`` columns: EPE always, then the paper's (DESIGN.md §5).
+    """``(label, key)`` columns: EPE always, then the paper's (docs/protocol.md).
 
     Sintel shows δ3px, Dynamic Replica δ1px, anything else (synthetic, mixtures) both; then
     TEPE, δt1px, δt3px (the magnitude-only variant for ``tepe="abs"``, both for ``"both"``).
@@ -427,7 +402,7 @@ def run_evaluation(cfg: DictConfig, dataset: Any = None) -> dict[str, Any]:
 def _run_evaluation(cfg: DictConfig, dataset: Any) -> dict[str, Any]:
     ev = cfg.eval
     checkpoint = resolve_checkpoint(cfg) if ev.method == "model" else None
-    device = resolve_device(ev.device)
+    device = resolve_device(ev.device, option="eval.device")
     out_dir = default_output_dir(cfg, checkpoint)
     if dataset is None:
         dataset = _build_test_dataset(cfg)
@@ -635,7 +610,6 @@ __all__ = [
     "evaluate_with_baselines",
     "format_comparison",
     "format_report",
-    "find_latest_checkpoint",
     "markdown_table",
     "paper_columns",
     "resolve_checkpoint",

@@ -1,8 +1,8 @@
-"""Inference wrappers around the core model (STYLE.md rule 11): padding and windows over time.
+"""Inference wrappers around the core model: padding and windows over time.
 
 The model itself sees clips whose sides are multiples of 32; :class:`InputPadder` pads and
 unpads. Long videos run in overlapping windows (:func:`window_plan`, :func:`windowed_inference`,
-DESIGN.md §5) or, optionally, in consecutive windows that carry the memory state
+docs/protocol.md) or, optionally, in consecutive windows that carry the memory state
 (:func:`streaming_plan`, :func:`streaming_inference`). What is carried is re-indexed onto the
 next window's frames (:func:`carry_memory_states`): an entry about frame g of the video still
 refers to frame g, and entries about frames the next window does not hold are dropped.
@@ -12,7 +12,6 @@ lazily (``scripts/demo.py``).
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Optional, Sequence
 
@@ -20,7 +19,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-AMP_MODES = ("none", "bf16", "fp16")
+from ppmstereo.runtime import AMP_MODES, autocast
+
 
 
 class InputPadder:
@@ -149,17 +149,6 @@ def window_plan(
     return windows
 
 
-def _autocast(device: torch.device, amp: str) -> contextlib.AbstractContextManager:
-    if amp not in AMP_MODES:
-        raise ValueError(f"amp must be one of {AMP_MODES}, got {amp!r}")
-    if amp == "none":
-        return contextlib.nullcontext()
-    if amp == "fp16" and device.type != "cuda":
-        raise ValueError("amp='fp16' needs a CUDA device; use 'bf16' or 'none' on CPU")
-    dtype = torch.bfloat16 if amp == "bf16" else torch.float16
-    return torch.autocast(device_type=device.type, dtype=dtype)
-
-
 def _model_device(model: nn.Module, fallback: torch.device) -> torch.device:
     for param in model.parameters():
         return param.device
@@ -188,7 +177,7 @@ def _run_clip(
     """One padded forward pass over a clip ``(t, 3, H, W)`` -> ``((t, 1, H, W) float32, output)``."""
     padder = InputPadder(left.shape, divis_by=32)
     lp, rp = padder.pad(left.to(device), right.to(device))
-    with _autocast(device, amp):
+    with autocast(device, amp):
         out = model(lp[None], rp[None], iters=iters, **kwargs)
     disparity = out.disparity[0].float()
     return padder.unpad(disparity).to(left.device), out
@@ -272,7 +261,7 @@ def windowed_inference(
     memory_stats: Optional[list] = None,
     windows: str = "released",
 ) -> Tensor:
-    """Disparity of a whole stereo video through overlapping windows (DESIGN.md §5).
+    """Disparity of a whole stereo video through overlapping windows (docs/protocol.md).
 
     Each window of :func:`window_plan` is padded to a multiple of 32 (:class:`InputPadder`),
     run as ``model(left[None], right[None], iters=iters).disparity[0]`` under ``torch.no_grad``
@@ -285,7 +274,7 @@ def windowed_inference(
         kernel_size, stride: window length and step (``stride=None`` means ``kernel_size // 2``).
         iters: refinement iterations (N = 20 at test time).
         amp: ``"none"`` (fp32), ``"bf16"`` or ``"fp16"`` (CUDA only) autocast.
-        memory_stats: a list to collect the memory's read-out diagnostics in (issue 9): each
+        memory_stats: a list to collect the memory's read-out diagnostics in: each
             window runs with fresh states that record them (same predictions) and appends
             ``(window, final memory states)``. None (default): nothing is recorded.
         windows: :func:`window_plan`'s ``mode`` (``released``: as the released code).

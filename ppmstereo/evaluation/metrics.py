@@ -1,4 +1,4 @@
-"""Disparity-video metrics: pure tensor-in, dict-out functions (DESIGN.md §5, STYLE.md rule 13).
+"""Disparity-video metrics: pure tensor-in, dict-out functions (docs/protocol.md).
 
 Definitions follow DynamicStereo's ``eval_endpoint_error_sequence`` exactly, so numbers are
 comparable with the paper's tables:
@@ -168,7 +168,7 @@ def aggregate(results: Iterable[tuple[Mapping[str, float], int]]) -> dict[str, f
 def zero_prediction_metrics(gt: Tensor, valid: Tensor, tepe: str = "signed") -> dict[str, float]:
     """Metrics of predicting zero everywhere: the reference that TEPE must be read against.
 
-    TEPE alone rewards constant predictions (DESIGN.md §5), so tables show this next to it.
+    TEPE alone rewards constant predictions (docs/protocol.md), so tables show this next to it.
     """
     return sequence_metrics(torch.zeros_like(gt, dtype=torch.float32), gt, valid, tepe=tepe)
 

@@ -2,7 +2,7 @@
 
 ``SGBMBaseline(...)(left, right)`` maps ``(T, 3, H, W)`` videos to ``(T, 1, H, W)`` disparity,
 like :func:`ppmstereo.evaluation.inference.windowed_inference`, so the evaluator runs it through
-the same code path as the model (STYLE.md rule 13). Two settings:
+the same code path as the model. Two settings:
 
 * **fair** (``fair=True``): both views are padded on the left by ``num_disparities`` replicated
   columns before matching and the padding is cropped afterwards, so SGBM also returns values in

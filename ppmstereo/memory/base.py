@@ -13,7 +13,7 @@ One :class:`MemoryReadout` module lives at each scale of the cascade. Per scale 
 
 ``memory.out_channels == memory.value_dim`` (F_agg has the channels of F_cost).
 
-The state is an explicit object passed in and returned, never kept on ``self`` (DESIGN.md §2), so
+The state is an explicit object passed in and returned, never kept on ``self`` (docs/architecture.md), so
 that a caller can carry it across windows of a long video.
 
 Policies differ only in *which frames* each query frame reads. That choice is a

@@ -171,7 +171,7 @@ class AttentionMemory(_ProjectedValues):
             bilinear form; the two halves then train independently.
         qk_init_gain: factor on the initial ``to_qk`` weights (ours; 1 = the default scale). The
             the logits scale with its square: at 1 on the tiny preset they have a std of ~0.01 and
-            the attention is uniform (entropy / log #keys = 0.99998, issue 9).
+            the attention is uniform (entropy / log #keys = 0.99998; docs/results.md).
         v_init: initialisation of ``to_v`` (ours): ``default`` (PyTorch's conv init, released) or
             ``identity`` (v = F_cost at the start).
     """
@@ -330,7 +330,7 @@ class AttentionMemory(_ProjectedValues):
             picked = picked.masked_fill(~selection.valid, -1)
         trace = state.trace if state.trace is None else [*state.trace, picked.detach()]
         stats = state.stats
-        if stats is not None:  # diagnostics (issue 9): only when the caller's state asks for them
+        if stats is not None:  # diagnostics: only when the caller's state asks for them
             stats = [*stats, self._stats(played, out, f_cost, picked, state.stats_queries)]
         return f_agg, replace(
             state, counts=counts, iteration=state.iteration + 1, extra=extra, trace=trace, stats=stats

@@ -1,4 +1,4 @@
-"""What the memory does: diagnostics of the read-out (issue 9), off unless a state asks for them.
+"""What the memory does: diagnostics of the read-out, off unless a state asks for them.
 
     F_agg = F_cost + alpha * softmax(q k'^T / sqrt(D)) v'
 

@@ -26,7 +26,6 @@ from ppmstereo.checkpoint import (  # noqa: F401  (re-exported: the old import p
     FORMAT_TAG,
     FORMAT_VERSION,
     CheckpointError,
-    build_model_from_checkpoint,
     compare_state_dict,
     extract_state_dict,
     load_checkpoint,
@@ -93,7 +92,6 @@ __all__ = [
     "FORMAT_TAG",
     "FORMAT_VERSION",
     "CheckpointError",
-    "build_model_from_checkpoint",
     "capture_rng_state",
     "compare_state_dict",
     "extract_state_dict",
@@ -107,3 +105,10 @@ __all__ = [
     "strip_wrapper_prefixes",
     "unwrap_model",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """Names that moved (``build_model_from_checkpoint``): as :mod:`ppmstereo.checkpoint` serves them."""
+    import ppmstereo.checkpoint as _checkpoint
+
+    return getattr(_checkpoint, name)

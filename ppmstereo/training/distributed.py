@@ -19,6 +19,8 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import Sampler
 
+from ppmstereo.runtime import resolve_device
+
 
 @dataclass(frozen=True)
 class DistInfo:
@@ -38,19 +40,6 @@ class DistInfo:
         return self.world_size > 1
 
 
-def resolve_device(device: str, local_rank: int = 0) -> torch.device:
-    """``auto`` picks this process's GPU when CUDA is available, else the CPU."""
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cuda":
-        if not torch.cuda.is_available():
-            raise RuntimeError("train.device=cuda but CUDA is not available")
-        return torch.device("cuda", local_rank)
-    if device == "cpu":
-        return torch.device("cpu")
-    raise ValueError(f"train.device must be auto, cpu or cuda, got {device!r}")
-
-
 def init_distributed(device: str = "auto", backend: str = "auto") -> DistInfo:
     """Join the ``torchrun`` process group if the environment defines one.
 
@@ -61,7 +50,7 @@ def init_distributed(device: str = "auto", backend: str = "auto") -> DistInfo:
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    dev = resolve_device(device, local_rank)
+    dev = resolve_device(device, local_rank, option="train.device")
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
     if world_size > 1 and not dist.is_initialized():

@@ -1,6 +1,6 @@
 """The training loop: build, train_step, train_one_epoch, validate, run_training.
 
-Exact resume (STYLE.md rule 7): the data order is a function of ``(seed, epoch)`` only
+Exact resume: the data order is a function of ``(seed, epoch)`` only
 (:class:`~ppmstereo.training.distributed.ResumableShardSampler`), every sample's random
 augmentation is seeded from ``(seed, epoch, index)`` (:class:`SeededDataset`), the loader has its
 own generator so building an iterator mid-epoch does not move the global RNG, and a checkpoint
@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
-from ppmstereo.cli import UserError
+from ppmstereo.errors import UserError
 from ppmstereo.checkpoint import (
     load_checkpoint,
     load_pretrained,
@@ -34,7 +34,7 @@ from ppmstereo.checkpoint import (
     save_checkpoint,
     unwrap_model,
 )
-from ppmstereo.runtime import flush_denormals
+from ppmstereo.runtime import autocast, flush_denormals
 from ppmstereo.training.checkpoint import capture_rng_state, restore_rng_state
 from ppmstereo.training.distributed import (
     DistInfo,
@@ -50,7 +50,6 @@ from ppmstereo.training.distributed import (
 )
 from ppmstereo.training.logging import RunLogger, visual_summary
 from ppmstereo.training.optim import (
-    autocast_dtype,
     build_grad_scaler,
     build_optimizer,
     build_scheduler,
@@ -357,7 +356,7 @@ def train_step(tr: Trainer, batch: Any, memory_stats: bool = False) -> tuple[dic
     """One forward/backward/update on a batch.
 
     Args:
-        memory_stats: also record the memory's read-out diagnostics (issue 9) in
+        memory_stats: also record the memory's read-out diagnostics in
             ``out.memory_states`` (logging steps only; other steps compute none).
 
     Returns:
@@ -367,11 +366,10 @@ def train_step(tr: Trainer, batch: Any, memory_stats: bool = False) -> tuple[dic
     cfg, info = tr.cfg, tr.info
     tr.model.train()
     batch = batch.to(info.device)
-    dtype = autocast_dtype(cfg.train.amp)
     kwargs = {}
     if memory_stats:
         kwargs["memory_states"] = stats_states(tr.bare_model, batch.batch_size, batch.num_frames, info.device)
-    with torch.autocast(info.device.type, dtype=dtype, enabled=dtype is not None):
+    with autocast(info.device, cfg.train.amp, option="train.amp"):
         out = tr.model(batch.left, batch.right, iters=cfg.model.train_iters, **kwargs)
     # The loss runs in fp32 whatever the autocast dtype.
     loss, metrics = tr.loss_fn(
@@ -531,7 +529,7 @@ def _log_images(tr: Trainer, step: int, batch: Any, out: Any) -> None:
 
 @torch.no_grad()
 def validate(model: nn.Module, cfg: DictConfig, device: torch.device) -> dict[str, float]:
-    """Windowed inference (DESIGN.md §5) + sequence metrics on ``cfg.data.val``, frame-weighted."""
+    """Windowed inference (docs/protocol.md) + sequence metrics on ``cfg.data.val``, frame-weighted."""
     from ppmstereo.data import build_dataset
     from ppmstereo.evaluation.inference import windowed_inference
     from ppmstereo.evaluation.metrics import aggregate, sequence_metrics

@@ -44,10 +44,3 @@ def build_grad_scaler(amp: str, device: torch.device) -> torch.amp.GradScaler | 
         return None
     return torch.amp.GradScaler(device.type)
 
-
-def autocast_dtype(amp: str) -> torch.dtype | None:
-    """The autocast dtype for ``train.amp``: none -> None (fp32), bf16, fp16."""
-    table = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
-    if amp not in table:
-        raise ValueError(f"train.amp must be one of {sorted(table)}, got {amp!r}")
-    return table[amp]

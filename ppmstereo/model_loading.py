@@ -1,0 +1,39 @@
+"""Rebuild a model from a checkpoint: the stored config through :func:`build_model`, then the weights.
+
+Above both :mod:`ppmstereo.checkpoint` (reading, writing, strict loading) and :mod:`ppmstereo.model`
+(the builder), so neither imports the other.
+"""
+
+from __future__ import annotations
+
+from typing import Union
+
+import torch
+from omegaconf import DictConfig
+from torch import nn
+
+from ppmstereo.checkpoint import PathLike, load_checkpoint, load_state_dict_strict, stored_config
+from ppmstereo.model import build_model
+from ppmstereo.state_dict import strip_wrapper_prefixes
+
+
+def build_model_from_checkpoint(
+    path: PathLike, device: Union[str, torch.device] = "cpu"
+) -> tuple[nn.Module, DictConfig]:
+    """Rebuild the model from the resolved config stored in the checkpoint, load its weights.
+
+    Works for training checkpoints and converted released weights alike. Weights are loaded
+    strictly: any missing, unexpected or mis-shaped tensor is a one-line :class:`CheckpointError`.
+
+    Returns:
+        The model on ``device`` in eval mode, and the stored (resolved, read-only) config.
+    """
+    payload = load_checkpoint(path)
+    cfg = stored_config(payload, path)
+    model = build_model(cfg.model)
+    state = strip_wrapper_prefixes(payload["model"])
+    load_state_dict_strict(model, state, f"checkpoint {path} (weights vs its own config)")
+    return model.to(device).eval(), cfg
+
+
+__all__ = ["build_model_from_checkpoint"]

@@ -1,0 +1,125 @@
+"""The package's import graph has no cycle, and every subpackage imports on its own.
+
+The static graph counts every ``import ppmstereo...`` / ``from ppmstereo... import`` of a module,
+at module level and inside functions alike (an import moved into a function hides a cycle; it does
+not remove it), except under ``if TYPE_CHECKING:`` and in a module-level ``__getattr__``, where a
+moved name is re-exported lazily for old imports (``ppmstereo.checkpoint.build_model_from_checkpoint``):
+that is no dependency of the module's own code. An edge goes to the module named and, for
+``from pkg import name``, to ``pkg.name`` when that is a module. A package's own ``__init__``
+importing its submodules is not a cycle: those edges run from the package to its children.
+"""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "ppmstereo"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module_name(p): p for p in PKG.rglob("*.py")}
+
+
+def _type_checking_lines(tree: ast.Module) -> set[int]:
+    """Lines under ``if TYPE_CHECKING:`` and of a module-level ``__getattr__`` (lazy re-exports)."""
+    lines = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            for child in node.body:
+                lines.update(range(child.lineno, (child.end_lineno or child.lineno) + 1))
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and node.name == "__getattr__":
+            lines.update(range(node.lineno, (node.end_lineno or node.lineno) + 1))
+    return lines
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    skip = _type_checking_lines(tree)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(tree):
+        if getattr(node, "lineno", None) in skip:
+            continue
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name.startswith("ppmstereo"))
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            if not base.startswith("ppmstereo"):
+                continue
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in MODULES)
+    return {m for m in out if m in MODULES and m != name and not m.startswith(name + ".")}
+
+
+GRAPH = {name: _imports(name, path) for name, path in MODULES.items()}
+
+
+def _cycle(graph: dict[str, set[str]]):
+    """One cycle as a list of modules, or None (iterative depth-first search)."""
+    state = {}
+    for start in sorted(graph):
+        if state.get(start):
+            continue
+        stack = [(start, iter(sorted(graph[start])))]
+        path = [start]
+        state[start] = 1
+        while stack:
+            node, children = stack[-1]
+            child = next(children, None)
+            if child is None:
+                state[node] = 2
+                stack.pop()
+                path.pop()
+            elif state.get(child) == 1:
+                return path[path.index(child):] + [child]
+            elif not state.get(child):
+                state[child] = 1
+                stack.append((child, iter(sorted(graph[child]))))
+                path.append(child)
+    return None
+
+
+def test_the_graph_is_read():
+    assert len(GRAPH) > 60
+    assert "ppmstereo.model" in GRAPH["ppmstereo.model_loading"]
+    assert "ppmstereo.state_dict" in GRAPH["ppmstereo.encoder.convnext"]
+
+
+def test_no_import_cycle():
+    cycle = _cycle(GRAPH)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_cycle_finder_finds_one():
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set()}) is None
+
+
+SUBPACKAGES = sorted(n for n, p in MODULES.items() if p.name == "__init__.py") + [
+    "ppmstereo.checkpoint", "ppmstereo.model_loading", "ppmstereo.model",
+]
+
+
+def test_each_subpackage_imports_in_a_fresh_interpreter():
+    procs = {
+        name: subprocess.Popen([sys.executable, "-c", f"import {name}"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+        for name in SUBPACKAGES
+    }
+    failed = {}
+    for name, proc in procs.items():
+        _, err = proc.communicate(timeout=300)
+        if proc.returncode:
+            failed[name] = err.strip().splitlines()[-1]
+    assert not failed, failed
