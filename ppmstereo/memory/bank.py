@@ -6,7 +6,10 @@ always enters; a full bank first evicts one entry), then query frame t reads wha
 Eviction uses the statistics of earlier read-outs (``MemoryState.extra``), so the T queries of
 one iteration are still read in one batched attention call; the attention mass each entry
 receives is then folded into the statistics (``observe``), and the next iteration's replay
-evicts accordingly. The replay touches only (B, K) index tensors, on the CPU.
+evicts accordingly. The replay touches only (B, K) index tensors, on the device of the clip, and
+never reads a value back to the host: no synchronisation per iteration on a GPU. A clip of at
+most K frames never evicts, so there the read-out skips the per-slot mass and ``observe`` leaves
+the statistics as they are.
 
 :class:`FrameBank` is the bank itself, usable on its own for scripted write/read sequences.
 """
@@ -32,12 +35,13 @@ class FrameBank:
             enters, and then has to replace it).
     """
 
-    def __init__(self, capacity: int, batch: int = 1, protect_first: bool = False) -> None:
+    def __init__(self, capacity: int, batch: int = 1, protect_first: bool = False,
+                 device: Optional[torch.device] = None) -> None:
         if capacity < 1:
             raise ValueError(f"bank capacity must be >= 1, got {capacity}")
         self.capacity = capacity
         self.protect_first = protect_first
-        self.frames = torch.full((batch, capacity), -1, dtype=torch.long)
+        self.frames = torch.full((batch, capacity), -1, dtype=torch.long, device=device)
         self.size = 0
 
     @property
@@ -58,8 +62,8 @@ class FrameBank:
         if not self.full:
             self.frames[:, self.size] = frame
             self.size += 1
-            return torch.full((b,), -1, dtype=torch.long)
-        pri = self.frames.float() if priority is None else priority.detach().float().cpu().clone()
+            return torch.full((b,), -1, dtype=torch.long, device=self.frames.device)
+        pri = self.frames.float() if priority is None else priority.detach().float().to(self.frames.device)
         if pri.shape != self.frames.shape:
             raise ValueError(f"priority must have shape {tuple(self.frames.shape)}, got {tuple(pri.shape)}")
         if self.protect_first and self.capacity > 1:
@@ -67,7 +71,7 @@ class FrameBank:
         lowest = pri == pri.min(dim=-1, keepdim=True).values
         # Oldest frame among the lowest-priority entries (frame indices grow with time).
         slot = self.frames.masked_fill(~lowest, torch.iinfo(torch.long).max).argmin(dim=-1)
-        rows = torch.arange(b)
+        rows = torch.arange(b, device=self.frames.device)
         evicted = self.frames[rows, slot].clone()
         self.frames[rows, slot] = frame
         return evicted
@@ -104,6 +108,11 @@ def scatter_reads(
     return mass_sum, reads_into.scatter_add(1, idx, ok.reshape(b, -1))
 
 
+def never_evicts(selection: Selection, capacity: int) -> bool:
+    """A clip of at most ``capacity`` frames fills the bank without evicting (its (B, T, K') read)."""
+    return selection.indices.shape[1] <= capacity
+
+
 class BankSelector(FrameSelector):
     """Shared replay for bank-style policies; subclasses define ``priority`` (and statistics)."""
 
@@ -114,13 +123,14 @@ class BankSelector(FrameSelector):
         """(B, capacity) eviction priority of the bank's current entries; None = oldest first."""
         return None
 
-    def replay(self, batch: int, frames: int, extra: dict[str, Tensor], training: bool) -> tuple[Tensor, Tensor]:
-        """Write frames 0..T-1 in order; read after each write. Returns two (B, T, K') on CPU."""
-        bank = FrameBank(min(self.capacity, frames), batch, self.protect_first)
-        extra_cpu = {name: x.detach().cpu() for name, x in extra.items()}
+    def replay(self, batch: int, frames: int, extra: dict[str, Tensor], training: bool,
+               device: Optional[torch.device] = None) -> tuple[Tensor, Tensor]:
+        """Write frames 0..T-1 in order; read after each write. Returns two (B, T, K') on ``device``."""
+        bank = FrameBank(min(self.capacity, frames), batch, self.protect_first, device)
+        stats = {name: x.detach().to(bank.frames.device) for name, x in extra.items()}
         indices, valid = [], []
         for t in range(frames):
-            pri = self.priority(bank.frames.clamp_min(0), extra_cpu, training) if bank.full else None
+            pri = self.priority(bank.frames.clamp_min(0), stats, training) if bank.full else None
             bank.write(t, pri)
             idx, ok = bank.read()
             indices.append(idx)
@@ -130,11 +140,8 @@ class BankSelector(FrameSelector):
     def select(self, keys: MemoryKeys, confidence: Optional[Tensor], state: MemoryState, *,
                training: bool) -> Selection:
         b, t = keys.q.shape[:2]
-        indices, valid = self.replay(b, t, state.extra, training)
-        device = keys.q.device
-        return Selection(
-            indices=indices.to(device), valid=None if bool(valid.all()) else valid.to(device)
-        )
+        indices, valid = self.replay(b, t, state.extra, training, keys.q.device)
+        return Selection(indices=indices, valid=valid)  # empty slots masked; no host check
 
 
 class LatestSelector(BankSelector):
@@ -187,6 +194,8 @@ class XMemSelector(BankSelector):
         return usage.gather(1, frames)
 
     def observe(self, selection: Selection, mass: Optional[Tensor], extra: dict[str, Tensor]) -> dict[str, Tensor]:
+        if mass is None and never_evicts(selection, self.capacity):
+            return extra  # a clip of at most K frames: nothing is evicted, no mass was computed
         usage_sum, reads = scatter_reads("xmem", selection, mass, extra["usage_sum"], extra["reads"])
         return {"usage_sum": usage_sum, "reads": reads}
 
@@ -229,6 +238,8 @@ class RMemSelector(BankSelector):
         return self.ucb(extra).gather(1, frames)
 
     def observe(self, selection: Selection, mass: Optional[Tensor], extra: dict[str, Tensor]) -> dict[str, Tensor]:
+        if mass is None and never_evicts(selection, self.capacity):
+            return extra  # a clip of at most K frames: nothing is evicted, no mass was computed
         mass_sum, n = scatter_reads(
             "rmem", selection, mass, torch.zeros_like(extra["relevance"]), torch.zeros_like(extra["reads"])
         )

@@ -11,6 +11,7 @@ a fresh model starts as the no-memory baseline.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Optional
 
@@ -24,6 +25,14 @@ from .play import play_weights
 from .stats import ReadoutStats, attention_probe, readout_share
 
 
+HEAD_MULTIPLE = 8  # the fused SDPA kernels (flash, memory-efficient) want head sizes divisible by 8
+
+
+def fused_head_size(qk_dim: int, value_dim: int) -> int:
+    """The one head size q, k and v are padded to: the larger of the two, rounded up to 8."""
+    return -(-max(qk_dim, value_dim) // HEAD_MULTIPLE) * HEAD_MULTIPLE
+
+
 def attend(
     q: Tensor,
     k: Tensor,
@@ -35,12 +44,20 @@ def attend(
 ) -> tuple[Tensor, Optional[Tensor]]:
     """Softmax attention from every query position to all positions of K frames.
 
+    One ``scaled_dot_product_attention`` call whose q, k and v share one head size divisible by
+    8, so that PyTorch can take a fused kernel (flash attention needs equal sizes, the
+    memory-efficient kernel multiples of 8) instead of the math path, which materialises the
+    (L, K*S) score matrix and keeps it for backward. Where the sizes differ, q and k are padded
+    with zero channels (the logits do not change; the scale is passed explicitly, from the true
+    D) and v with zero channels, which the output drops. The per-slot mass comes out of the
+    same call: K one-hot slot indicators appended to v as extra channels.
+
     Args:
         q: (N, L, D) queries (N = B*T sequences, L = h*w positions).
         k: (N, K, S, D) keys of K frames with S positions each.
         v: (N, K, S, C) values.
         valid: (N, K) bool, False = slot not attended; None = all attended. Every row needs at
-            least one valid slot.
+            least one valid slot. Read on the device: no host synchronisation.
         scale: softmax scale; None = 1/sqrt(D).
         with_mass: also return the attention mass each slot receives, averaged over the queries.
     Returns:
@@ -51,20 +68,21 @@ def attend(
     keys = k.reshape(n, kk * s, d)
     vals = v.reshape(n, kk * s, c)
     if with_mass:
-        # The mass per slot comes out of the same kernel: append one-hot slot indicators as
-        # extra value channels (K more channels instead of materialising the L x KS matrix).
         eye = torch.eye(kk, dtype=vals.dtype, device=vals.device).repeat_interleave(s, dim=0)
         vals = torch.cat([vals, eye.expand(n, kk * s, kk)], dim=-1)
-    mask = None
-    if valid is not None and not bool(valid.all()):
-        mask = valid.repeat_interleave(s, dim=1)[:, None, None, :]  # (N, 1, 1, K*S)
-    # Contiguous rows: the fused (flash) CPU/GPU kernels need a unit stride on the last axis;
-    # otherwise SDPA falls back to the math path, which materialises the L x K*S matrix.
+    width = vals.shape[-1]
+    p = fused_head_size(d, width)
+    scale = 1.0 / math.sqrt(d) if scale is None else scale
+    if p != d:
+        q, keys = F.pad(q, (0, p - d)), F.pad(keys, (0, p - d))
+    if p != width:
+        vals = F.pad(vals, (0, p - width))
+    mask = None if valid is None else valid.repeat_interleave(s, dim=1)[:, None, None, :]  # (N, 1, 1, K*S)
+    # Contiguous rows: the fused kernels need a unit stride on the last axis.
     q, keys, vals = (x.contiguous()[:, None] for x in (q, keys, vals))
     out = F.scaled_dot_product_attention(q, keys, vals, attn_mask=mask, scale=scale)[:, 0]
-    if not with_mass:
-        return out, None
-    return out[..., :c], out[..., c:].mean(dim=1)
+    mass = out[..., c:c + kk].mean(dim=1) if with_mass else None
+    return out[..., :c], mass
 
 
 QK_INITS = ("default", "tied")
@@ -293,9 +311,10 @@ class AttentionMemory(_ProjectedValues):
         """softmax(q k'^T / sqrt(D)) v' of :meth:`play`'s output, back to (B, T, C, h, w)."""
         b, t, c, h, w = v.shape
         qf, kf, vf, valid = played
-        out, mass = attend(
-            qf, kf, vf, valid=valid, scale=self.softmax_scale, with_mass=self.selector.needs_mass
-        )
+        # The per-slot mass only where the policy uses it: a bank of K slots evicts only when the
+        # clip has more than K frames (at training T = K it never does).
+        with_mass = self.selector.needs_mass and t > kf.shape[1]
+        out, mass = attend(qf, kf, vf, valid=valid, scale=self.softmax_scale, with_mass=with_mass)
         out = out.reshape(b, t, h, w, c).permute(0, 1, 4, 2, 3)
         return out, (None if mass is None else mass.reshape(b, t, kf.shape[1]))
 
