@@ -118,13 +118,15 @@ class SequenceLoss(nn.Module):
         with torch.no_grad():
             err = (predictions[-1] - gt).abs()
             count = mask.sum().clamp(min=1)
+            # 0-dim tensors on the loss's device: reading them (a host sync on a GPU) is left to
+            # the logger, once per logging step.
             metrics = {
-                "loss": float(loss.detach()),
-                "loss_disp": float(loss_disp.detach()),
-                "loss_conf": float(loss_conf.detach()),
-                "epe": float((err * mask).sum() / count),
-                "bad_1px": float(100.0 * ((err > 1) * mask).sum() / count),
-                "bad_3px": float(100.0 * ((err > 3) * mask).sum() / count),
+                "loss": loss.detach(),
+                "loss_disp": loss_disp.detach(),
+                "loss_conf": loss_conf.detach(),
+                "epe": (err * mask).sum() / count,
+                "bad_1px": 100.0 * ((err > 1) * mask).sum() / count,
+                "bad_3px": 100.0 * ((err > 3) * mask).sum() / count,
             }
         return loss, metrics
 

@@ -64,6 +64,12 @@ def resolve_device(name: str, local_rank: int = 0, option: str = "device") -> to
     return device
 
 
+def computes_on_cpu(name: str) -> bool:
+    """Will a device option (``auto``, ``cpu``, ``cuda[:N]``) compute on the CPU? For CPU-only
+    settings (denormal flushing); never raises (:func:`resolve_device` reports bad names)."""
+    return name == "cpu" or (name == "auto" and not torch.cuda.is_available())
+
+
 def autocast_dtype(amp: str, option: str = "amp") -> Optional[torch.dtype]:
     """The autocast dtype of a precision key: ``none`` -> None (fp32), ``bf16``, ``fp16``."""
     if amp not in _AMP_DTYPES:
@@ -152,4 +158,4 @@ def flush_denormals(enabled: bool = True) -> Iterator[bool]:
             _set_every_thread(False)
 
 
-__all__ = ["AMP_MODES", "autocast", "autocast_dtype", "flush_denormals", "newest_checkpoint", "resolve_device"]
+__all__ = ["AMP_MODES", "autocast", "autocast_dtype", "computes_on_cpu", "flush_denormals", "newest_checkpoint", "resolve_device"]

@@ -37,6 +37,8 @@ def test_paper_loss_hand_computed():
     assert m["epe"] == pytest.approx(5.5 / 3, rel=1e-5)
     assert m["bad_1px"] == pytest.approx(100 / 3, rel=1e-5)  # only the 4 px error is > 1
     assert m["bad_3px"] == pytest.approx(100 / 3, rel=1e-5)
+    # The metrics stay 0-dim tensors without a graph: the logger reads them once per logging step.
+    assert all(isinstance(v, torch.Tensor) and v.dim() == 0 and not v.requires_grad for v in m.values())
 
 
 def test_official_loss_hand_computed():

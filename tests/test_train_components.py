@@ -103,3 +103,61 @@ def test_train_configs_load():
         assert cfg.train.amp == "bf16" and list(cfg.data.augment.crop_size) == [320, 512]
         assert all(spec.sample_len == 5 for spec in cfg.data.train)
     assert cfgs["synthetic"].data.train[0].name == "synthetic"
+
+
+class _ThreadsOfCv2(torch.utils.data.Dataset):
+    def __len__(self):
+        return 2
+
+    def __getitem__(self, i):
+        import cv2
+
+        return torch.tensor(cv2.getNumThreads())
+
+
+def test_loader_workers_run_opencv_on_one_thread():
+    from ppmstereo.data.workers import init_loader_worker
+
+    loader = torch.utils.data.DataLoader(_ThreadsOfCv2(), num_workers=1, worker_init_fn=init_loader_worker)
+    assert [int(x) for x in loader] == [1, 1]
+
+
+def test_conv3d_through_2d_on_cpu_only_and_equal_either_way(monkeypatch):
+    import torch.nn.functional as F
+
+    from ppmstereo.update.conv3d import conv3d
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 4, 5, 6, 7, generator=g)
+    for kernel in [(1, 1, 5), (3, 1, 1), (1, 3, 1), (3, 3, 3)]:
+        w = torch.randn(6, 4, *kernel, generator=g)
+        b = torch.randn(6, generator=g)
+        pad = tuple(k // 2 for k in kernel)
+        torch.testing.assert_close(conv3d(x, w, b, pad, via_2d=True), conv3d(x, w, b, pad, via_2d=False),
+                                   rtol=1e-5, atol=1e-5)
+    calls = []
+    real = F.conv3d
+    monkeypatch.setattr(F, "conv3d", lambda *a, **k: calls.append(a[0].device.type) or real(*a, **k))
+    conv3d(x, w, b, (1, 1, 1))  # CPU: the 2-D route, no F.conv3d
+    assert calls == []
+    conv3d(x.to("meta"), w.to("meta"), b.to("meta"), (1, 1, 1))  # any other device: F.conv3d (cuDNN on GPU)
+    assert calls == ["meta"]
+
+
+def test_cpu_only_settings_know_the_device():
+    from ppmstereo.runtime import computes_on_cpu
+
+    assert computes_on_cpu("cpu") and not computes_on_cpu("cuda") and not computes_on_cpu("cuda:1")
+    assert computes_on_cpu("auto") == (not torch.cuda.is_available())
+
+
+def test_the_torch_floor_covers_the_apis_we_call():
+    """pyproject's torch floor is at least the newest API minimum of the package: torch.amp.GradScaler
+    with a device argument (2.3), SDPA's ``scale=`` (2.1), FlopCounterMode (2.1)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    floor = tuple(int(x) for x in re.search(r'"torch>=(\d+)\.(\d+)', text).groups())
+    assert floor >= (2, 3)
+    assert torch.amp.GradScaler("cpu") is not None

@@ -30,7 +30,7 @@ from ppmstereo.demo.runner import MODES, predict_video, processing_size
 from ppmstereo.demo.visualize import write_video
 from ppmstereo.demo.weights import SYNTHETIC_NOTE, load_model, newest_checkpoint
 from ppmstereo.errors import UserError
-from ppmstereo.runtime import AMP_MODES, resolve_device
+from ppmstereo.runtime import AMP_MODES, computes_on_cpu, resolve_device
 from ppmstereo.runtime import flush_denormals
 
 SYNTHETIC_FRAMES = 30
@@ -128,7 +128,7 @@ def run(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
     CPU denormals are flushed to zero while it runs (ppmstereo/runtime.py).
     """
     args = build_parser().parse_args(argv)
-    with flush_denormals():
+    with flush_denormals(computes_on_cpu(args.device)):
         return _run(args)
 
 

@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from ppmstereo.errors import UserError
-from ppmstereo.runtime import newest_checkpoint, resolve_device
+from ppmstereo.runtime import computes_on_cpu, newest_checkpoint, resolve_device
 from ppmstereo.evaluation.inference import (
     Predictor,
     WINDOW_MODES,
@@ -395,7 +395,7 @@ def run_evaluation(cfg: DictConfig, dataset: Any = None) -> dict[str, Any]:
         ``output_dir``, ``method``, ``checkpoint``, ``columns``, ``protocol``.
     """
     validate_eval_config(cfg)
-    with flush_denormals(cfg.eval.flush_denormal):  # CPU speed, ppmstereo/runtime.py
+    with flush_denormals(cfg.eval.flush_denormal and computes_on_cpu(cfg.eval.device)):  # ppmstereo/runtime.py
         return _run_evaluation(cfg, dataset)
 
 

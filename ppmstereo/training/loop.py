@@ -34,7 +34,7 @@ from ppmstereo.checkpoint import (
     save_checkpoint,
     unwrap_model,
 )
-from ppmstereo.runtime import autocast, flush_denormals
+from ppmstereo.runtime import autocast, computes_on_cpu, flush_denormals
 from ppmstereo.training.checkpoint import capture_rng_state, restore_rng_state
 from ppmstereo.training.distributed import (
     DistInfo,
@@ -90,6 +90,7 @@ class Trainer:
     loader: DataLoader
     logger: RunLogger
     meter: dict = field(default_factory=dict)
+    last_logged: dict = field(default_factory=dict)  # the progress bar's loss, from the last logging step
 
     @property
     def bare_model(self) -> nn.Module:
@@ -165,6 +166,7 @@ def build_train_loader(
 ) -> tuple[SeededDataset, ResumableShardSampler, DataLoader]:
     """Training dataset, this rank's sampler and the loader (per-process ``train.batch_size``)."""
     from ppmstereo.data import build_dataset, collate_stereo
+    from ppmstereo.data.workers import init_loader_worker
 
     dataset = SeededDataset(build_dataset(cfg.data, "train"), seed=cfg.train.seed)
     sampler = ResumableShardSampler(
@@ -183,6 +185,7 @@ def build_train_loader(
         collate_fn=collate_stereo,
         drop_last=True,
         pin_memory=info.device.type == "cuda",
+        worker_init_fn=init_loader_worker,  # OpenCV on one thread per worker
         # Own generator: creating an iterator must not draw from the global torch RNG.
         generator=torch.Generator().manual_seed(cfg.train.seed),
     )
@@ -365,7 +368,7 @@ def train_step(tr: Trainer, batch: Any, memory_stats: bool = False) -> tuple[dic
     """
     cfg, info = tr.cfg, tr.info
     tr.model.train()
-    batch = batch.to(info.device)
+    batch = batch.to(info.device, non_blocking=True)  # pinned on CUDA: the copy overlaps
     kwargs = {}
     if memory_stats:
         kwargs["memory_states"] = stats_states(tr.bare_model, batch.batch_size, batch.num_frames, info.device)
@@ -465,20 +468,27 @@ def _count_nonfinite(tr: Trainer, state: TrainState, applied: bool) -> None:
 def _log_step(
     tr: Trainer, state: TrainState, metrics: dict, applied: bool, seconds: float
 ) -> None:
-    """Accumulate metrics; every ``log_every`` steps write averages, lr and throughput."""
+    """Accumulate metrics; every ``log_every`` steps write averages, lr and throughput.
+
+    The metrics stay tensors on the training device between logging steps (summed there), so a
+    GPU step does not wait for the host; they are read once per logging step.
+    """
     meter = tr.meter
     meter["seconds"] = meter.get("seconds", 0.0) + seconds
     meter["steps"] = meter.get("steps", 0) + 1
     if applied:
         meter["n"] = meter.get("n", 0) + 1
+        sums = meter.setdefault("sums", {})
         for key, value in metrics.items():
-            meter.setdefault("sums", {})[key] = meter.get("sums", {}).get(key, 0.0) + float(value)
+            sums[key] = sums[key] + value if key in sums else value
     clips_per_s = tr.cfg.train.batch_size * tr.info.world_size * meter["steps"] / max(meter["seconds"], 1e-9)
-    tr.logger.progress(1, {"loss": float(metrics.get("loss", float("nan"))), "clips/s": clips_per_s})
     if not _is_log_step(tr, state.step):
+        tr.logger.progress(1, {"clips/s": clips_per_s, **tr.last_logged})
         return
     sums = meter.get("sums", {})
-    means = {k: v / max(meter.get("n", 0), 1) for k, v in sorted(sums.items())}
+    means = {k: float(v) / max(meter.get("n", 0), 1) for k, v in sorted(sums.items())}
+    tr.last_logged = {"loss": means["loss"]} if "loss" in means else {}
+    tr.logger.progress(1, {"clips/s": clips_per_s, **tr.last_logged})
     means = mean_over_ranks(means, tr.info)
     extra = {"lr": meter["lr"], "clips_per_s": clips_per_s,
              "nonfinite_total": float(state.nonfinite_total)}
@@ -605,7 +615,7 @@ def run_training(cfg: DictConfig, command: Optional[list[str]] = None) -> Path:
     On CPU denormals are flushed to zero unless ``train.flush_denormal=false`` (a trained
     network's steps otherwise take about twice as long, ppmstereo/runtime.py).
     """
-    with flush_denormals(cfg.train.flush_denormal):
+    with flush_denormals(cfg.train.flush_denormal and computes_on_cpu(cfg.train.device)):
         return _run_training(cfg, command)
 
 

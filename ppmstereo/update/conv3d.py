@@ -14,7 +14,7 @@ convolution over all frames:
 Measured on this project's 2-core CPU (one thread), the 3x3x3 flow head's 48 -> 2 conv of the tiny
 preset took 21 ms as ``F.conv3d`` and 1 ms this way, its 128 -> 256 mask conv at the released
 size 1030 ms and 788 ms. Results equal ``F.conv3d`` up to float summation order
-(tests/test_update.py).
+(tests/test_update.py). On a GPU every shape stays ``F.conv3d`` (cuDNN).
 """
 
 from __future__ import annotations
@@ -27,18 +27,23 @@ from torch import Tensor, nn
 
 
 def conv3d(
-    x: Tensor, weight: Tensor, bias: Optional[Tensor], padding: tuple[int, int, int], groups: int = 1
+    x: Tensor, weight: Tensor, bias: Optional[Tensor], padding: tuple[int, int, int], groups: int = 1,
+    via_2d: Optional[bool] = None,
 ) -> Tensor:
     """``F.conv3d(x, weight, bias, padding=padding, groups=groups)`` (stride 1, 'same' size)
-    through 2-D convs.
+    through 2-D convs on the CPU.
 
     x: (B, C_in, T, h, w); weight: (C_out, C_in / groups, kt, kh, kw) with odd sizes and padding
-    k // 2. Returns (B, C_out, T, h, w).
+    k // 2. Returns (B, C_out, T, h, w). ``via_2d``: None (default) takes the 2-D route on the CPU
+    only (cuDNN runs 3-D convolutions well); True / False force it either way (tests).
     """
     b, c, t, h, w = x.shape
     kt, kh, kw = weight.shape[2:]
-    if tuple(padding) != (kt // 2, kh // 2, kw // 2) or not (kt % 2 and kh % 2 and kw % 2):
-        return F.conv3d(x, weight, bias, padding=padding, groups=groups)  # not 'same': no shortcut
+    if via_2d is None:
+        via_2d = x.device.type == "cpu"
+    same = tuple(padding) == (kt // 2, kh // 2, kw // 2) and bool(kt % 2 and kh % 2 and kw % 2)
+    if not (via_2d and same):
+        return F.conv3d(x, weight, bias, padding=padding, groups=groups)  # GPU, or not 'same': no shortcut
     x = x.contiguous()
     if kt == 1 and kh == 1:
         y = F.conv2d(x.view(b, c, t * h, w), weight[:, :, 0].contiguous(), bias, padding=(0, kw // 2), groups=groups)
