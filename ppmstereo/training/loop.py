@@ -201,8 +201,10 @@ def build_trainer(cfg: DictConfig, info: DistInfo, run_dir: Path) -> Trainer:
     optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
     scheduler = build_scheduler(optimizer, cfg.train.lr, cfg.train.steps, cfg.train.pct_start)
     dataset, sampler, loader = build_train_loader(cfg, info)
-    wrapped: nn.Module = torch.compile(model) if cfg.train.compile else model
-    wrapped = wrap_ddp(wrapped, info, cfg.train.find_unused_parameters)
+    # DDP first, then compile, as PyTorch recommends: dynamo then splits the graph at DDP's bucket
+    # boundaries so the gradient all-reduce overlaps the backward.
+    wrapped: nn.Module = wrap_ddp(model, info, cfg.train.find_unused_parameters)
+    wrapped = torch.compile(wrapped) if cfg.train.compile else wrapped
     logger = RunLogger(run_dir, info.is_main, cfg.train.steps)
     return Trainer(
         cfg=cfg, info=info, run_dir=run_dir, model=wrapped, loss_fn=build_loss(cfg.loss),
