@@ -6,7 +6,7 @@ Above both :mod:`ppmstereo.checkpoint` (reading, writing, strict loading) and :m
 
 from __future__ import annotations
 
-from typing import Union
+from typing import Any, Mapping, Union
 
 import torch
 from omegaconf import DictConfig
@@ -36,4 +36,29 @@ def build_model_from_checkpoint(
     return model.to(device).eval(), cfg
 
 
-__all__ = ["build_model_from_checkpoint"]
+NETWORK_NAMES = {"dynamicstereo": "DynamicStereo", "ppmstereo_official": "PPMStereo"}
+
+
+def network_name(model_cfg: Mapping[str, Any]) -> str:
+    """``DynamicStereo`` for the DynamicStereo network (no memory, the plain context split, no
+    confidence head), else ``PPMStereo``: which network a config builds, for tables."""
+    memory = model_cfg.get("memory", {}) or {}
+    context = model_cfg.get("context", {}) or {}
+    update = model_cfg.get("update", {}) or {}
+    if memory.get("policy") == "none" and context.get("kind") == "split" and not update.get("confidence", True):
+        return "DynamicStereo"
+    return "PPMStereo"
+
+
+def checkpoint_label(path: PathLike) -> str:
+    """A table label for the model in a checkpoint: ``PPMStereo (released weights)`` for a
+    converted release (its ``converted_from`` record), ``DynamicStereo (ours)`` / ``PPMStereo
+    (ours)`` for a trained one (its stored config; older files have nothing else)."""
+    payload = load_checkpoint(path)
+    origin = payload.get("converted_from")
+    if isinstance(origin, dict) and origin.get("arch") in NETWORK_NAMES:
+        return f"{NETWORK_NAMES[origin['arch']]} (released weights)"
+    return f"{network_name(payload.get('config', {}).get('model', {}))} (ours)"
+
+
+__all__ = ["NETWORK_NAMES", "build_model_from_checkpoint", "checkpoint_label", "network_name"]

@@ -231,3 +231,19 @@ def test_init_weights_from_a_converted_checkpoint_is_strict(tmp_path):
         "its weights are the dynamicstereo preset's: train with configs/model/dynamicstereo.yaml"
         in message
     )
+
+
+def test_labels_name_the_network_and_where_its_weights_come_from(tmp_path):
+    from pathlib import Path
+
+    from ppmstereo.model_loading import checkpoint_label, network_name
+
+    configs = Path(__file__).resolve().parents[1] / "configs" / "model"
+    ds = load_config(str(configs / "dynamicstereo.yaml"))
+    assert network_name(ds.model) == "DynamicStereo"
+    assert network_name(_tiny_cfg().model) == network_name(load_config(str(configs / "ppmstereo.yaml")).model) == "PPMStereo"
+    sd = _Small().state_dict()
+    assert checkpoint_label(save_model_checkpoint(tmp_path / "a.pt", sd, ds, converted_from={"arch": "dynamicstereo"})) \
+        == "DynamicStereo (released weights)"
+    assert checkpoint_label(save_model_checkpoint(tmp_path / "b.pt", sd, ds)) == "DynamicStereo (ours)"
+    assert checkpoint_label(save_model_checkpoint(tmp_path / "c.pt", sd, _tiny_cfg())) == "PPMStereo (ours)"

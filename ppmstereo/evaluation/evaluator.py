@@ -53,7 +53,7 @@ METHODS = ("model", "sgbm", "sgbm_plain", "zero")
 BASELINES = ("sgbm", "sgbm_plain")
 INFERENCE_MODES = ("windowed", "streaming")
 METHOD_LABELS = {
-    "model": "PPMStereo (ours)",
+    "model": "model",  # a checkpoint's own label comes from ppmstereo.model_loading.checkpoint_label
     "sgbm": "SGBM (fair)",
     "sgbm_plain": "SGBM (plain)",
     "zero": "zero prediction",
@@ -446,6 +446,7 @@ def summarize(
     memory = _memory_aggregate(results)
     return {
         "method": ev.method,
+        "label": _label(ev.method, checkpoint),
         "preset": _preset_name(cfg),
         "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "sequences": [r.to_json() for r in results],
@@ -494,11 +495,20 @@ def counts_line(summary: dict[str, Any]) -> str:
     return text + "."
 
 
+def _label(method: str, checkpoint: Optional[Path]) -> str:
+    """The row label: the model's network and where its weights come from, or the baseline's name."""
+    if method == "model" and checkpoint is not None:
+        from ppmstereo.model_loading import checkpoint_label
+
+        return checkpoint_label(checkpoint)
+    return METHOD_LABELS.get(method, method)
+
+
 def format_report(
     summary: dict[str, Any], results: Sequence[SequenceResult], columns: Sequence[tuple[str, str]]
 ) -> str:
     """Markdown: counts, per-sequence table, aggregate and zero-prediction rows."""
-    label = METHOD_LABELS.get(summary["method"], summary["method"])
+    label = summary.get("label") or METHOD_LABELS.get(summary["method"], summary["method"])
     lines = [f"## {label} — {summary['preset']}", "", counts_line(summary), ""]
     scored = [r for r in results if r.metrics]
     if scored:
@@ -583,7 +593,8 @@ def evaluate_with_baselines(cfg: DictConfig) -> dict[str, Any]:
 def format_comparison(out: dict[str, Any], columns: Sequence[tuple[str, str]]) -> str:
     """Markdown: one aggregate row per method, then the zero prediction as TEPE reference."""
     model = out["model"]
-    rows = [(METHOD_LABELS[m], out[m]["num_frames"], out[m]["aggregate"]) for m in ("model", *BASELINES)]
+    rows = [(out[m].get("label") or METHOD_LABELS[m], out[m]["num_frames"], out[m]["aggregate"])
+            for m in ("model", *BASELINES)]
     rows.append((f"{METHOD_LABELS['zero']} (TEPE reference)", model["num_frames"], model["zero_aggregate"]))
     header = (
         f"## Comparison — {model['preset']} ({model['num_sequences']} sequences, "
