@@ -22,7 +22,6 @@ from torch import Tensor, nn
 from ppmstereo.runtime import AMP_MODES, autocast
 
 
-
 class InputPadder:
     """Replicate-pad the last two dims to multiples of ``divis_by``, centred; undo with ``unpad``.
 
