@@ -1,4 +1,9 @@
-"""Training-only checkpoint state: RNG capture/restore for exact resume.
+"""Training checkpoints: what a run saves, how it resumes, which step files it keeps.
+
+:class:`TrainState` (the counters), :func:`save_training_checkpoint` (``last.pt`` first, then a
+hard-linked ``step_XXXXXX.pt``, pruned to ``train.keep_last``), :func:`restore_training_state`
+(every piece of training state back, the schedule recomputed when ``train.steps`` changed) and
+the RNG capture/restore that makes a resumed run bit-identical to an uninterrupted one.
 
 Reading and writing checkpoints lives in :mod:`ppmstereo.checkpoint` (below training,
 evaluation, the converter and the demo); its names are re-exported here so that older imports
@@ -16,11 +21,17 @@ Payload keys written by the training loop, besides ``format``/``version``/``conf
 
 from __future__ import annotations
 
+import os
 import random
-from typing import Any, Mapping, Optional
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Mapping, Optional
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 
 from ppmstereo.checkpoint import (  # noqa: F401  (re-exported: the old import path)
     FORMAT_TAG,
@@ -37,6 +48,136 @@ from ppmstereo.checkpoint import (  # noqa: F401  (re-exported: the old import p
     strip_wrapper_prefixes,
     unwrap_model,
 )
+
+
+from ppmstereo.training.distributed import barrier, gather_objects
+
+if TYPE_CHECKING:  # the loop's bundle of model, optimizer, schedule, logger (duck-typed here)
+    from ppmstereo.training.loop import Trainer
+
+_STEP_FILE = re.compile(r"^step_(\d+)\.pt$")
+
+
+@dataclass
+class TrainState:
+    """Counters saved in every checkpoint (``data_position`` = epoch + batches consumed)."""
+
+    step: int = 0
+    epoch: int = 0
+    index: int = 0
+    nonfinite_streak: int = 0
+    nonfinite_total: int = 0
+
+
+def restore_training_state(tr: "Trainer", payload: dict, path: Path) -> TrainState:
+    """Load every piece of training state from a checkpoint payload."""
+    _warn_config_changes(tr, payload.get("config", {}))
+    load_state_dict_strict(tr.bare_model, payload["model"], f"checkpoint {path}")
+    tr.optimizer.load_state_dict(payload["optimizer"])
+    _restore_schedule(tr, payload["scheduler"], int(payload["step"]))
+    if tr.scaler is not None and payload.get("scaler") is not None:
+        tr.scaler.load_state_dict(payload["scaler"])
+    per_rank = payload.get("rng_per_rank") or []
+    if len(per_rank) == tr.info.world_size:
+        restore_rng_state(per_rank[tr.info.rank])
+    else:
+        restore_rng_state(payload["rng"])
+        if tr.info.enabled:
+            tr.logger.warning("world size changed since the checkpoint: RNG streams are not exact")
+    position = payload["data_position"]
+    state = TrainState(
+        step=int(payload["step"]), epoch=int(position["epoch"]), index=int(position["index"]),
+        nonfinite_streak=int(payload.get("nonfinite_streak", 0)),
+        nonfinite_total=int(payload.get("nonfinite_total", 0)),
+    )
+    tr.logger.info(f"resumed from {path} at step {state.step} (epoch {state.epoch}, batch {state.index})")
+    return state
+
+
+def _restore_schedule(tr: "Trainer", saved: dict, step: int) -> None:
+    """Load the schedule; if ``train.steps`` changed, recompute the one-cycle for the new length."""
+    fresh_total = tr.scheduler.total_steps
+    if saved.get("total_steps") == fresh_total:
+        tr.scheduler.load_state_dict(saved)
+        return
+    tr.logger.warning(
+        f"train.steps changed since the checkpoint: one-cycle schedule recomputed for "
+        f"{tr.cfg.train.steps} steps, continuing at step {step}"
+    )
+    tr.scheduler.last_epoch = step - 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        tr.scheduler.step()  # sets the lr of step ``step`` on the new schedule
+
+
+def _warn_config_changes(tr: "Trainer", stored: dict) -> None:
+    """Resuming with a different config is allowed (e.g. more steps) but logged."""
+    now = OmegaConf.to_container(tr.cfg)
+    flat_now, flat_old = _flatten(now), _flatten(stored)
+    changed = sorted(k for k in set(flat_now) | set(flat_old) if flat_now.get(k) != flat_old.get(k))
+    if changed:
+        tr.logger.warning(f"config differs from the checkpoint's in {changed}")
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        out: dict[str, Any] = {}
+        for key, value in tree.items():
+            out.update(_flatten(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: tree}
+
+
+def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:
+    """Write ``step_XXXXXX.pt`` and ``last.pt`` (rank 0), prune to ``keep_last``; all ranks wait."""
+    rng_states = gather_objects(capture_rng_state(), tr.info)
+    barrier(tr.info)
+    if tr.info.is_main:
+        payload = {
+            "config": OmegaConf.to_container(tr.cfg, resolve=True),
+            "model": tr.bare_model.state_dict(),
+            "optimizer": tr.optimizer.state_dict(),
+            # Callables (the anneal function in older torch) are rebuilt by the constructor.
+            "scheduler": {k: v for k, v in tr.scheduler.state_dict().items() if not callable(v)},
+            "scaler": tr.scaler.state_dict() if tr.scaler is not None else None,
+            "step": state.step,
+            "data_position": {"epoch": state.epoch, "index": state.index},
+            "rng": rng_states[0],
+            "rng_per_rank": rng_states,
+            "world_size": tr.info.world_size,
+            "nonfinite_streak": state.nonfinite_streak,
+            "nonfinite_total": state.nonfinite_total,
+        }
+        ckpt_dir = tr.checkpoint_dir
+        # last.pt first: resume reads it, so a kill between the two writes loses nothing.
+        save_checkpoint(ckpt_dir / "last.pt", payload)
+        if tr.cfg.train.keep_last > 0:
+            _keep_copy(ckpt_dir / "last.pt", ckpt_dir / f"step_{state.step:06d}.pt", payload)
+            _prune(ckpt_dir, tr.cfg.train.keep_last)
+        tr.logger.info(f"saved checkpoint at step {state.step} to {ckpt_dir / 'last.pt'}")
+    barrier(tr.info)
+
+
+def _keep_copy(last: Path, target: Path, payload: dict) -> None:
+    """``target`` = the checkpoint just written, as an atomic hard link (a second write if the
+    file system has no links). The next save replaces ``last`` by a new file, not in place."""
+    tmp = target.with_name(f".{target.name}.link.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(last, tmp)
+    except OSError:
+        save_checkpoint(target, payload)
+        return
+    os.replace(tmp, target)
+
+
+def _prune(ckpt_dir: Path, keep_last: int) -> None:
+    """Delete all but the newest ``keep_last`` step files (by step number, not file name)."""
+    steps = sorted(
+        (int(m.group(1)), p) for p in ckpt_dir.iterdir() if (m := _STEP_FILE.match(p.name))
+    )
+    for _, path in steps[:-keep_last]:
+        path.unlink(missing_ok=True)
 
 
 def capture_rng_state() -> dict[str, Any]:
@@ -89,6 +230,9 @@ def _to_tuples(value: Any) -> Any:
 
 
 __all__ = [
+    "TrainState",
+    "restore_training_state",
+    "save_training_checkpoint",
     "FORMAT_TAG",
     "FORMAT_VERSION",
     "CheckpointError",
