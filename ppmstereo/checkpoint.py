@@ -116,8 +116,11 @@ def _fsync_dir(directory: Path) -> None:
 # ---- reading -----------------------------------------------------------------------------------
 
 
-def load_checkpoint(path: PathLike, map_location: Any = "cpu") -> dict:
+def load_checkpoint(path: PathLike, map_location: Any = "cpu", mmap: bool = False) -> dict:
     """Read a checkpoint written by :func:`save_checkpoint`.
+
+    ``mmap=True`` maps the tensors from the file instead of reading them: for callers that need
+    only the config and records (a label), not the weights.
 
     Raises:
         CheckpointError: naming ``path``, if the file is missing, truncated or corrupt, is not a
@@ -126,7 +129,7 @@ def load_checkpoint(path: PathLike, map_location: Any = "cpu") -> dict:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
-    payload = read_torch_file(path, map_location)
+    payload = read_torch_file(path, map_location, mmap)
     if not is_ppmstereo_checkpoint(payload):
         raise CheckpointError(
             f"{path} is not a ppmstereo checkpoint (no format tag {FORMAT_TAG!r}); "
@@ -146,13 +149,13 @@ def is_ppmstereo_checkpoint(payload: Any) -> bool:
     return isinstance(payload, dict) and payload.get("format") == FORMAT_TAG
 
 
-def read_torch_file(path: Path, map_location: Any = "cpu") -> Any:
+def read_torch_file(path: Path, map_location: Any = "cpu", mmap: bool = False) -> Any:
     """``torch.load`` (tensors and plain values only); any failure is one :class:`CheckpointError`."""
     if path.stat().st_size == 0:
         raise CheckpointError(f"checkpoint {path} is empty (0 bytes); was the save interrupted?")
     try:
         # weights_only: our payload holds only tensors and plain Python values, so no pickled code.
-        return torch.load(path, map_location=map_location, weights_only=True)
+        return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)
     except Exception as exc:  # zip/pickle/EOF errors of a truncated or corrupt file
         raise CheckpointError(
             f"cannot read checkpoint {path} (truncated or corrupt?): {first_line(exc)}"

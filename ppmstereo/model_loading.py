@@ -54,7 +54,7 @@ def checkpoint_label(path: PathLike) -> str:
     """A table label for the model in a checkpoint: ``PPMStereo (released weights)`` for a
     converted release (its ``converted_from`` record), ``DynamicStereo (ours)`` / ``PPMStereo
     (ours)`` for a trained one (its stored config; older files have nothing else)."""
-    payload = load_checkpoint(path)
+    payload = load_checkpoint(path, mmap=True)  # the config and records only: the weights stay on disk
     origin = payload.get("converted_from")
     if isinstance(origin, dict) and origin.get("arch") in NETWORK_NAMES:
         return f"{NETWORK_NAMES[origin['arch']]} (released weights)"

@@ -74,10 +74,11 @@ from ppmstereo.convert.release_runner import (
     TITLE,
     ReleaseError,
     StagedReleases,
+    add_release_arguments,
     build_released,
     make_clip,
     released_final,
-    released_root,
+    released_roots,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -367,11 +368,7 @@ def _print_breakdown(name: str, r: dict[str, Any]) -> None:
 
 def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--released-ppm", help="clone of cocowy1/PPMStereo (or env PPMSTEREO_RELEASED_PPM)")
-    p.add_argument("--released-ds", help="clone of facebookresearch/dynamic_stereo (or env PPMSTEREO_RELEASED_DS)")
-    p.add_argument("--released-site", help="extra import path for the released processes only, holding einops, "
-                   "unfoldNd (and optionally timm); or env PPMSTEREO_RELEASED_SITE")
-    p.add_argument("--networks", nargs="+", choices=NETWORKS, default=list(NETWORKS))
+    add_release_arguments(p)
     p.add_argument("--frames", type=int, default=5)
     p.add_argument("--height", type=int, default=128)
     p.add_argument("--width", type=int, default=256)
@@ -410,8 +407,7 @@ def drive(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _terminate)
     if hasattr(sys.stdout, "reconfigure"):
         sys.stdout.reconfigure(line_buffering=True)  # the table appears as each network finishes
-    roots = {arch: released_root(arch, args.released_ppm if arch == "ppmstereo_official" else args.released_ds)
-             for arch in args.networks}
+    roots = released_roots(args)
 
     from ppmstereo.convert.api import ARCHS, convert_checkpoint
     from ppmstereo.convert.rule_weights import save_rule_checkpoint

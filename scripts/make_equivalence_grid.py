@@ -54,6 +54,7 @@ from ppmstereo.convert.release_runner import (
     TITLE,
     ReleaseError,
     StagedReleases,
+    add_release_arguments,
     build_released,
     clip_sha256,
     encode_reference,
@@ -61,7 +62,7 @@ from ppmstereo.convert.release_runner import (
     make_clip,
     reference_outputs,
     released_iterations,
-    released_root,
+    released_roots,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -165,12 +166,8 @@ def _reference(arch: str, case: Case, raw: dict[str, Any], meta: dict[str, Any])
 
 def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--released-ppm", help="clone of cocowy1/PPMStereo (or env PPMSTEREO_RELEASED_PPM)")
-    p.add_argument("--released-ds", help="clone of facebookresearch/dynamic_stereo (or env PPMSTEREO_RELEASED_DS)")
-    p.add_argument("--released-site", help="import path for the released processes only (einops, unfoldNd); "
-                   "or env PPMSTEREO_RELEASED_SITE")
+    add_release_arguments(p)
     p.add_argument("--out", default=str(ROOT / "tests" / "data" / "equivalence_grid"), help="folder for the npz files")
-    p.add_argument("--networks", nargs="+", choices=NETWORKS, default=list(NETWORKS))
     p.add_argument("--cases", nargs="+", choices=CASE_NAMES, default=list(CASE_NAMES))
     p.add_argument("--seed", type=int, default=1, help="rule-weights seed")
     p.add_argument("--threads", type=int, default=1, help="torch threads on both sides")
@@ -181,8 +178,7 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
 
 
 def drive(args: argparse.Namespace) -> int:
-    roots = {arch: released_root(arch, args.released_ppm if arch == "ppmstereo_official" else args.released_ds)
-             for arch in args.networks}
+    roots = released_roots(args)
     from ppmstereo.model_loading import build_model_from_checkpoint
     from ppmstereo.convert.api import ARCHS, convert_checkpoint
     from ppmstereo.convert.rule_weights import save_rule_checkpoint

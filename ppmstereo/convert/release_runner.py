@@ -28,6 +28,7 @@ path of the released processes only.
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import importlib
 import importlib.util
@@ -143,6 +144,22 @@ def released_root(arch: str, given: Optional[str]) -> Path:
     if not (root / spec["marker"]).is_file():
         raise ReleaseError(f"{spec['option']} {path}: no {spec['marker']} there; expected {spec['what']}")
     return root
+
+
+def add_release_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--released-ppm``, ``--released-ds``, ``--released-site`` and ``--networks``: where the
+    releases and their extra packages are, and which networks to run."""
+    parser.add_argument("--released-ppm", help="clone of cocowy1/PPMStereo (or env PPMSTEREO_RELEASED_PPM)")
+    parser.add_argument("--released-ds", help="clone of facebookresearch/dynamic_stereo (or env PPMSTEREO_RELEASED_DS)")
+    parser.add_argument("--released-site", help="extra import path for the released processes only, holding einops, "
+                        "unfoldNd (and optionally timm); or env PPMSTEREO_RELEASED_SITE")
+    parser.add_argument("--networks", nargs="+", choices=NETWORKS, default=list(NETWORKS))
+
+
+def released_roots(args: argparse.Namespace) -> dict[str, Path]:
+    """The checked clone of each network in ``args.networks`` (see :func:`add_release_arguments`)."""
+    given = {"ppmstereo_official": args.released_ppm, "dynamicstereo": args.released_ds}
+    return {arch: released_root(arch, given[arch]) for arch in args.networks}
 
 
 def git_commit(root: Path) -> str:
@@ -387,7 +404,8 @@ def make_clip(frames: int, height: int, width: int, seed: int = 0) -> tuple[torc
 
 
 __all__ = [
-    "NETWORKS", "RELEASED", "ReleaseError", "StagedReleases", "TITLE", "build_released", "clip_sha256",
+    "NETWORKS", "RELEASED", "ReleaseError", "StagedReleases", "TITLE", "add_release_arguments", "build_released",
+    "clip_sha256", "released_roots",
     "decode_reference", "encode_reference", "git_commit", "load_reference", "make_clip", "reference_outputs",
     "released_final", "released_iterations", "released_root", "stage_released",
 ]

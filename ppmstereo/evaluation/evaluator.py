@@ -3,7 +3,8 @@
 Every method (the learned model, SGBM fair/plain, the all-zero prediction) is a *predictor*
 ``(T, 3, H, W), (T, 3, H, W) -> (T, 1, H, W)`` and goes through the same loop
 (:func:`evaluate_predictor`), so baselines and the model are measured identically. For each
-sequence with ground truth the loop also scores the zero prediction, the reference TEPE must be read against (docs/protocol.md).
+sequence with ground truth the loop also scores the zero prediction, the reference TEPE must be
+read against (docs/protocol.md).
 
 Outputs in the output directory: ``result_eval.json`` (per-sequence and aggregate metrics) and
 ``results.md`` (the same as markdown tables). :func:`evaluate_with_baselines` adds the
