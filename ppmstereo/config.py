@@ -244,6 +244,9 @@ class TrainConfig:
     clip_grad: float = 1.0
     amp: str = "none"  # none | bf16 | fp16 (with a grad scaler)
     compile: bool = False
+    # torch.compile backend: inductor (the fast one, for GPUs; its cost on a 2-core CPU is in
+    # docs/benchmarks.md) or a light one such as aot_eager_decomp_partition for checking graphs.
+    compile_backend: str = "inductor"
     num_workers: int = 0
     seed: int = 0
     save_every: int = 500

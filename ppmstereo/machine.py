@@ -33,6 +33,18 @@ def cpu_identity(cpuinfo: str = "/proc/cpuinfo") -> str:
     return f"{name} ({', '.join(ids)})" if ids else name
 
 
+def rss_mib(status: str = "/proc/self/status") -> float:
+    """This process's resident set size now, in MiB (Linux; NaN where ``status`` has no VmRSS)."""
+    try:
+        with open(status) as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
 def matmul_rate(n: int = 2048, repeats: int = 5) -> float:
     """Best-of-``repeats`` GMAC/s of an n x n fp32 matmul on the CPU (after one warm-up)."""
     a, b = torch.randn(n, n), torch.randn(n, n)
@@ -55,4 +67,4 @@ def machine_summary(matmul_gmacs: Optional[float] = None) -> str:
     return line
 
 
-__all__ = ["cpu_identity", "machine_summary", "matmul_rate"]
+__all__ = ["cpu_identity", "machine_summary", "matmul_rate", "rss_mib"]

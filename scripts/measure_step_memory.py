@@ -25,18 +25,11 @@ from typing import Optional
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _rss_mib() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
-
-
 def worker(args: argparse.Namespace) -> dict:
     import torch
 
     from ppmstereo.config import load_config
+    from ppmstereo.machine import rss_mib
     from ppmstereo.model import build_model
 
     torch.manual_seed(0)
@@ -44,7 +37,7 @@ def worker(args: argparse.Namespace) -> dict:
     model = build_model(cfg.model).train()
     left = torch.rand(1, args.frames, 3, args.height, args.width) * 255
     right = left.roll(-3, dims=-1)
-    before = _rss_mib()
+    before = rss_mib()
     out = model(left, right, iters=args.iters)
     sum(p.mean() for p in out.predictions).backward()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -3,28 +3,39 @@
     python scripts/profile_model.py --config configs/model/ppmstereo.yaml \
         --height 128 --width 256 --frames 5 --iters 10
     python scripts/profile_model.py --config configs/model/ppmstereo.yaml --memory-scaling
+    python scripts/profile_model.py --config configs/train/sceneflow.yaml --train-memory \
+        --height 320 --width 512 --frames 5 --batches 1 2 --amps bf16 none
 
 MACs come from ``torch.utils.flop_counter.FlopCounterMode`` (MAC = FLOP / 2; convolutions,
 matmuls and attention; element-wise ops are not counted). Timing: eval mode, ``torch.no_grad``,
 fp32, median of ``--runs`` forwards after ``--warmup``. The arithmetic rate is compared with a
 2048 x 2048 fp32 matmul measured in the same process. ``--memory-scaling`` counts the memory
 read-out alone (on the meta device: exact MACs, no compute) for growing T, K-frame PPM against
-attending to all T frames.
+attending to all T frames. ``--train-memory`` estimates the peak memory of one training step
+(``--eval-memory``: one evaluation window) without running it, on fake tensors
+(``ppmstereo/training/memory_estimate.py``; what it does not count is listed there);
+``--measure`` also runs the step for real on this CPU and prints the process's peak RSS growth
+beside the estimate.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import re
+import subprocess
+import sys
 import resource
 import statistics
 import time
+from pathlib import Path
 from typing import Optional
 
 import torch
 import torch.utils.flop_counter as fc
 
 from ppmstereo.config import load_config
+from ppmstereo.machine import rss_mib
 from ppmstereo.runtime import resolve_device
 from ppmstereo.memory import build_memory
 from ppmstereo.model import SCALES, build_model
@@ -51,6 +62,14 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--memory-scaling", action="store_true", help="memory read-out MACs vs T")
     p.add_argument("--scaling-frames", type=int, nargs="+", default=[5, 10, 20, 40])
+    p.add_argument("--train-memory", action="store_true", help="estimate a training step's peak memory")
+    p.add_argument("--eval-memory", action="store_true", help="estimate an evaluation window's peak memory")
+    p.add_argument("--batches", type=int, nargs="+", default=[1], help="--train-memory: batch sizes")
+    p.add_argument("--amps", nargs="+", default=["bf16"], help="--*-memory: none | bf16")
+    p.add_argument("--no-ddp", action="store_true", help="--train-memory: leave out DDP's gradient buckets")
+    p.add_argument("--measure", action="store_true", help="--train-memory: also run the step here (CPU RSS)")
+    p.add_argument("--compile-backend", help="time training steps eager, then under torch.compile(backend=...)")
+    p.add_argument("--measure-worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("overrides", nargs="*", help="config key=value overrides")
     return p.parse_args(argv)
 
@@ -186,10 +205,113 @@ def memory_scaling(args: argparse.Namespace) -> None:
     print("per-frame cost is flat in T for PPM (each query reads K frames) and linear in T for full.")
 
 
+def measure_worker(args: argparse.Namespace) -> dict:
+    """Two real CPU training steps as the estimator traces them; the peak RSS growth (MiB)."""
+    from ppmstereo.losses import build_loss
+    from ppmstereo.runtime import autocast
+    from ppmstereo.training.optim import build_optimizer
+
+    cfg = load_config(args.config, args.overrides)
+    before = rss_mib()
+    torch.manual_seed(0)
+    model = build_model(cfg.model).train()
+    optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
+    loss_fn = build_loss(cfg.loss)
+    shape = (args.batches[0], args.frames, 3, args.height, args.width)
+    left, right = torch.rand(shape) * 255, torch.rand(shape) * 255
+    gt = torch.rand(shape[0], shape[1], 1, *shape[3:]) * 64
+    for _ in range(2):
+        with autocast(torch.device("cpu"), args.amps[0], option="--amps"):
+            out = model(left, right, iters=cfg.model.train_iters)
+        loss, _ = loss_fn(out.predictions, out.confidences, gt, torch.ones_like(gt))
+        loss.backward()
+        del out, loss
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"rss_growth_mib": peak - before}
+
+
+def _measure(args: argparse.Namespace, batch: int, amp: str) -> float:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--measure-worker", "--config", args.config,
+           "--height", str(args.height), "--width", str(args.width), "--frames", str(args.frames),
+           "--batches", str(batch), "--amps", amp, *args.overrides]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])["rss_growth_mib"]
+
+
+def compile_cost(args: argparse.Namespace) -> dict:
+    """Training-step times eager (3) and compiled with ``--compile-backend`` (4; the first compiles)."""
+    from ppmstereo.losses import build_loss
+
+    cfg = load_config(args.config, args.overrides)
+    torch.manual_seed(0)
+    model = build_model(cfg.model).train()
+    loss_fn = build_loss(cfg.loss)
+    shape = (args.batches[0], args.frames, 3, args.height, args.width)
+    left = torch.rand(shape) * 255
+    gt = torch.full((shape[0], shape[1], 1, *shape[3:]), 2.0)
+
+    def step(m: torch.nn.Module) -> float:
+        t0 = time.perf_counter()
+        out = m(left, left.roll(-2, dims=-1), iters=cfg.model.train_iters)
+        loss_fn(out.predictions, out.confidences, gt, torch.ones_like(gt))[0].backward()
+        return time.perf_counter() - t0
+
+    from ppmstereo.runtime import flush_denormals
+
+    with flush_denormals(cfg.train.flush_denormal):  # as the training loop runs on a CPU
+        eager = [step(model) for _ in range(3)]
+        compiled_model = torch.compile(model, backend=args.compile_backend)
+        compiled = [step(compiled_model) for _ in range(4)]
+    print(f"training step, T={args.frames} {args.height}x{args.width}, iters={cfg.model.train_iters}, "
+          f"threads={torch.get_num_threads()}: eager {', '.join(f'{t:.2f}' for t in eager)} s; "
+          f"{args.compile_backend} {', '.join(f'{t:.2f}' for t in compiled)} s (the first compiles)")
+    return {"eager_s": eager, "compiled_s": compiled}
+
+
+def memory_estimates(args: argparse.Namespace) -> list[dict]:
+    """``--train-memory`` / ``--eval-memory``: one table row per (batch, precision)."""
+    from ppmstereo.training.memory_estimate import estimate_inference_window, estimate_training_step
+
+    cfg = load_config(args.config, args.overrides)
+    what = "training step" if args.train_memory else "evaluation window"
+    print(f"{what}: {args.config} {' '.join(args.overrides)}, T={args.frames} {args.height}x{args.width}, "
+          f"iters={cfg.model.train_iters if args.train_memory else args.iters}; estimated on fake tensors, MiB")
+    print(f"{'batch':>5s} {'amp':>5s} {'params':>8s} {'grads':>8s} {'AdamW':>8s} {'activ.':>9s} {'temps':>8s} "
+          f"{'DDP':>7s} {'total':>9s}" + (f" {'CPU RSS':>9s}" if args.measure else ""))
+    rows = []
+    for batch in args.batches if args.train_memory else [1]:
+        for amp in args.amps:
+            t0 = time.perf_counter()
+            if args.train_memory:
+                est = estimate_training_step(cfg, args.height, args.width, args.frames, batch, amp, ddp=not args.no_ddp)
+            else:
+                est = estimate_inference_window(cfg, args.height, args.width, args.frames, amp, iters=args.iters)
+            row = {"batch": batch, "amp": amp, **est.as_dict(), "trace_s": time.perf_counter() - t0}
+            if args.measure and args.train_memory:
+                row["cpu_rss_growth_mib"] = _measure(args, batch, amp)
+            rows.append(row)
+            print(f"{batch:5d} {amp:>5s} {est.parameters_mib:8.0f} {est.gradients_mib:8.0f} {est.optimizer_mib:8.0f} "
+                  f"{est.activations_mib:9.0f} {est.temporaries_mib:8.0f} {est.ddp_buckets_mib:7.0f} "
+                  f"{est.total_mib:9.0f}" + (f" {row['cpu_rss_growth_mib']:9.0f}" if "cpu_rss_growth_mib" in row else ""),
+                  flush=True)
+    return rows
+
+
 def main(argv: Optional[list[str]] = None) -> None:
     args = parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.measure_worker:
+        print(json.dumps(measure_worker(args)))
+        return
+    if args.compile_backend:
+        compile_cost(args)
+        return
+    if args.train_memory or args.eval_memory:
+        memory_estimates(args)
+        return
     if args.memory_scaling:
         memory_scaling(args)
         return

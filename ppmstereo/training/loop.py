@@ -181,7 +181,8 @@ def build_trainer(cfg: DictConfig, info: DistInfo, run_dir: Path) -> Trainer:
     # DDP first, then compile, as PyTorch recommends: dynamo then splits the graph at DDP's bucket
     # boundaries so the gradient all-reduce overlaps the backward.
     wrapped: nn.Module = wrap_ddp(model, info, cfg.train.find_unused_parameters)
-    wrapped = torch.compile(wrapped) if cfg.train.compile else wrapped
+    if cfg.train.compile:
+        wrapped = torch.compile(wrapped, backend=cfg.train.compile_backend)
     logger = RunLogger(run_dir, info.is_main, cfg.train.steps)
     return Trainer(
         cfg=cfg, info=info, run_dir=run_dir, model=wrapped, loss_fn=build_loss(cfg.loss),
