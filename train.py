@@ -3,10 +3,13 @@
 With no arguments this trains the tiny preset on the embedded synthetic dataset on the CPU.
 Re-running the same command resumes from ``<run.dir>/<run.name>/checkpoints/last.pt``.
 Multi-GPU / multi-node: launch with ``torchrun`` (see ``configs/train/sceneflow.yaml``).
+``--dry-run`` prints the recipe's data mixture, global batch, clips seen and projected wall time
+(``ppmstereo/training/dry_run.py``) and exits.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from pathlib import Path
@@ -19,10 +22,21 @@ from ppmstereo.training import run_training
 DEFAULT_CONFIG = str(Path(__file__).resolve().parent / "configs" / "train" / "synthetic.yaml")
 
 
+def _options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dry-run", action="store_true", help="print the recipe's data, batch and time; exit")
+    parser.add_argument("--gpus", type=int, default=int(os.environ.get("WORLD_SIZE", 8)),
+                        help="--dry-run: processes the run will use (default: WORLD_SIZE, else 8 as the paper)")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> None:
     """Parse the config and train; the run directory is printed at the end."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    cfg, _ = parse_config(argv, DEFAULT_CONFIG, description=__doc__.splitlines()[0])
+    cfg, _, args = parse_config(argv, DEFAULT_CONFIG, description=__doc__.splitlines()[0], add_options=_options)
+    if args.dry_run:
+        from ppmstereo.training.dry_run import plan_recipe, print_plan
+
+        print_plan(plan_recipe(cfg, gpus=args.gpus))
+        return
     run_dir = run_training(cfg, command=["python", "train.py", *argv])
     if os.environ.get("RANK", "0") == "0":
         print(f"run directory: {run_dir}")

@@ -20,9 +20,16 @@ USER_ERRORS: tuple[type[BaseException], ...] = (UserError, ConfigError, FileNotF
 
 
 def parse_config(
-    argv: Optional[Sequence[str]], default_config: Optional[str], description: str
-) -> tuple[DictConfig, list[str]]:
+    argv: Optional[Sequence[str]],
+    default_config: Optional[str],
+    description: str,
+    add_options: Optional[Callable[[argparse.ArgumentParser], None]] = None,
+) -> tuple[DictConfig, list[str]] | tuple[DictConfig, list[str], argparse.Namespace]:
     """Parse ``[--config FILE] [key=value ...]`` into a resolved config.
+
+    Args:
+        add_options: adds a script's own options to the parser; their values are then returned
+            as a third item (the parsed namespace).
 
     Returns:
         The resolved config and the list of overrides (for the run's paper trail).
@@ -30,8 +37,11 @@ def parse_config(
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--config", default=default_config, help="YAML config (default: %(default)s)")
     parser.add_argument("overrides", nargs="*", help="key=value config overrides")
+    if add_options is not None:
+        add_options(parser)
     args = parser.parse_args(argv)
-    return load_config(args.config, args.overrides), list(args.overrides)
+    cfg = load_config(args.config, args.overrides)
+    return (cfg, list(args.overrides)) if add_options is None else (cfg, list(args.overrides), args)
 
 
 def run_cli(main: Callable[[], object]) -> None:

@@ -107,6 +107,7 @@ class MemoryConfig:
     qk_init_gain: float = 1.0  # factor on the initial to_qk weights (logits scale with its square)
     pe_init_std: float = 0.02  # std of the learned temporal PE table at init
     v_init: str = "default"  # default (PyTorch conv init) | identity (to_v = I: v = F_cost at init)
+    readout_dtype: str = "auto"  # auto (autocast's) | bf16 (the release casts q, k, v to bf16, out to fp32)
     seed: int = 0  # for policy=random
     usage_ema: float = 0.8  # rmem relevance smoothing
     ucb_c: float = 1.5  # rmem exploration constant
@@ -142,6 +143,8 @@ class LossConfig:
     conf_target: str = "paper"  # paper exp(-|e|/sigma) detached | official exp(-0.9|e|/7)+0.01
     conf_sigma: float = 5.0
     max_disparity: float = 512.0  # valid = finite GT and 0 < d < max_disparity
+    pooling: str = "mean"  # mean (ours) | per_frame (the release: the loss divided by T)
+    max_temporal_norm: Optional[float] = None  # the release: 700, sqrt(sum_t d_t^2) over the clip
 
 
 # --------------------------------------------------------------------------------------------
@@ -162,6 +165,9 @@ class DatasetSpec:
     first_n_frames: int = -1  # evaluation: keep only the first n frames of each sequence
     things_test_subset: bool = False  # SceneFlow: the 40 held-out FlyingThings3D sequences
     sequences: List[str] = field(default_factory=list)  # restrict to these names (empty = all)
+    # a non-train split: first (one clip per sequence) | tiled (every non-overlapping sample_len
+    # window, as the release trains on Dynamic Replica valid); Dynamic Replica only
+    windows: str = "first"
 
 
 @dataclass
@@ -204,6 +210,8 @@ class AugmentConfig:
     hue: float = 0.159  # 0.5 / pi
     asymmetric_prob: float = 0.2
     eraser_prob: float = 0.5
+    eraser_views: str = "right"  # right (ours) | both (DynamicStereo, the release; ppmstereo.data.augment)
+    eraser_fill: str = "image_mean"  # image_mean (ours) | first_left_mean (DynamicStereo, the release)
     yjitter: bool = True
     seed: int = 0  # per-sample generators are seeded from (seed, epoch, index, repeat)
 
@@ -243,6 +251,7 @@ class TrainConfig:
     pct_start: float = 0.01  # one-cycle warm-up fraction
     clip_grad: float = 1.0
     amp: str = "none"  # none | bf16 | fp16 (with a grad scaler)
+    tf32: bool = False  # CUDA: fp32 matmuls in TF32 (the release sets matmul precision "high")
     compile: bool = False
     # torch.compile backend: inductor (the fast one, for GPUs; its cost on a 2-core CPU is in
     # docs/benchmarks.md) or a light one such as aot_eager_decomp_partition for checking graphs.

@@ -11,24 +11,41 @@ Paper (default): ``w_n = gamma^(N-n)``, ``target = exp(-|d^n - d_gt| / sigma)`` 
 Released code (``official``): ``w_n = gamma'^(N-n)`` with ``gamma' = gamma^(15/(N-1))``
 (DynamicStereo's normalised decay; w = 1 when N = 1) and
 ``target = exp(-0.9 |d^n - d_gt| / 7) + 0.01``, not detached (the gradient reaches d^n).
+
+Two more behaviours of the released training script (docs/training.md, the recipe table):
+``pooling: per_frame`` divides L by the clip length T (the release divides its pooled loss by
+the number of frames; ``mean``, ours, does not), and ``max_temporal_norm`` (the release: 700)
+also drops every pixel whose GT over the clip has ``sqrt(sum_t d_t^2)`` at or above it, the
+sum running over the T frames of that pixel (so one frame's large disparity drops the pixel in
+all frames).
 """
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 import torch
 from torch import Tensor, nn
 
 GAMMA_MODES = ("paper", "official")
 CONF_TARGETS = ("paper", "official")
+POOLINGS = ("mean", "per_frame")
 
 
-def valid_mask(disparity: Tensor, valid: Tensor, max_disparity: float) -> Tensor:
-    """valid & finite(d) & 0 < d < max_disparity; all (B, T, 1, H, W)."""
+def valid_mask(
+    disparity: Tensor, valid: Tensor, max_disparity: float, max_temporal_norm: Optional[float] = None
+) -> Tensor:
+    """valid (>= 0.5) & finite(d) & 0 < d < max_disparity [& sqrt(sum_t d_t^2) < max_temporal_norm].
+
+    All (B, T, 1, H, W); the temporal norm is taken over dim 1 (the clip's frames).
+    """
     finite = torch.isfinite(disparity)
     safe = torch.where(finite, disparity, torch.zeros_like(disparity))
-    return valid.bool() & finite & (safe > 0) & (safe < max_disparity)
+    given = valid >= 0.5 if valid.is_floating_point() else valid.bool()
+    mask = given & finite & (safe > 0) & (safe < max_disparity)
+    if max_temporal_norm is not None:
+        mask = mask & (safe.square().sum(dim=1, keepdim=True).sqrt() < max_temporal_norm)
+    return mask
 
 
 def _masked_mean(x: Tensor, mask: Tensor) -> Tensor:
@@ -46,6 +63,8 @@ class SequenceLoss(nn.Module):
         conf_target: ``paper`` or ``official``.
         conf_sigma: sigma of the paper target (5).
         max_disparity: GT at or above this is invalid (512).
+        pooling: ``mean`` or ``per_frame`` (L / T, the release).
+        max_temporal_norm: None, or the release's 700 (see the module docstring).
     """
 
     def __init__(
@@ -56,15 +75,19 @@ class SequenceLoss(nn.Module):
         conf_target: str = "paper",
         conf_sigma: float = 5.0,
         max_disparity: float = 512.0,
+        pooling: str = "mean",
+        max_temporal_norm: Optional[float] = None,
     ) -> None:
         super().__init__()
+        if pooling not in POOLINGS:
+            raise ValueError(f"loss.pooling must be one of {POOLINGS}, got {pooling!r}")
         if gamma_mode not in GAMMA_MODES:
             raise ValueError(f"loss.gamma_mode must be one of {GAMMA_MODES}, got {gamma_mode!r}")
         if conf_target not in CONF_TARGETS:
             raise ValueError(f"loss.conf_target must be one of {CONF_TARGETS}, got {conf_target!r}")
         self.gamma, self.gamma_mode = gamma, gamma_mode
         self.conf_weight, self.conf_target, self.conf_sigma = conf_weight, conf_target, conf_sigma
-        self.max_disparity = max_disparity
+        self.max_disparity, self.pooling, self.max_temporal_norm = max_disparity, pooling, max_temporal_norm
 
     def weights(self, n: int) -> list[float]:
         """Weight of each of the ``n`` predictions, first to last (the last weighs 1)."""
@@ -103,7 +126,7 @@ class SequenceLoss(nn.Module):
         for p in (*predictions, *confidences):
             if p.shape != disparity.shape:
                 raise ValueError(f"prediction shape {tuple(p.shape)} does not match GT {tuple(disparity.shape)}")
-        mask = valid_mask(disparity, valid, self.max_disparity).to(predictions[0].dtype)
+        mask = valid_mask(disparity, valid, self.max_disparity, self.max_temporal_norm).to(predictions[0].dtype)
         gt = torch.where(mask.bool(), disparity, torch.zeros_like(disparity))  # no NaN/inf in the graph
         weights = self.weights(len(predictions))
         loss_disp = predictions[0].new_zeros(())
@@ -115,6 +138,8 @@ class SequenceLoss(nn.Module):
                 target = self.confidence_target(err)
                 loss_conf = loss_conf + w * _masked_mean((confidences[i] - target).abs(), mask)
         loss = loss_disp + self.conf_weight * loss_conf
+        if self.pooling == "per_frame":
+            loss, loss_disp, loss_conf = (x / disparity.shape[1] for x in (loss, loss_disp, loss_conf))
         with torch.no_grad():
             err = (predictions[-1] - gt).abs()
             count = mask.sum().clamp(min=1)
@@ -140,7 +165,9 @@ def build_loss(cfg: Any) -> SequenceLoss:
         conf_target=cfg.conf_target,
         conf_sigma=cfg.conf_sigma,
         max_disparity=cfg.max_disparity,
+        pooling=cfg.pooling,
+        max_temporal_norm=cfg.max_temporal_norm,
     )
 
 
-__all__ = ["CONF_TARGETS", "GAMMA_MODES", "SequenceLoss", "build_loss", "valid_mask"]
+__all__ = ["CONF_TARGETS", "GAMMA_MODES", "POOLINGS", "SequenceLoss", "build_loss", "valid_mask"]

@@ -90,6 +90,20 @@ def autocast(device: torch.device, amp: str, option: str = "amp") -> contextlib.
     return torch.autocast(device_type=device.type, dtype=dtype)
 
 
+def set_tf32(device: torch.device, enabled: bool) -> bool:
+    """TF32 for fp32 matmuls on CUDA, as the release's ``set_float32_matmul_precision("high")``.
+
+    On CUDA sets ``torch.backends.cuda.matmul.allow_tf32`` (cuDNN convolutions use TF32 by
+    PyTorch's default either way). A no-op on other devices: on a CPU, "high" precision may let
+    oneDNN compute fp32 matmuls in bf16, which is not what the key asks for. Returns whether
+    TF32 matmuls are now on for ``device``.
+    """
+    if device.type != "cuda":
+        return False
+    torch.backends.cuda.matmul.allow_tf32 = bool(enabled)
+    return bool(enabled)
+
+
 def newest_checkpoint(runs_dir: Union[str, Path] = "runs", hint: str = "or pass checkpoint=PATH") -> Path:
     """The newest ``<runs_dir>/*/checkpoints/last.pt`` by modification time.
 

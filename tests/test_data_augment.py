@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 import torch
 
 from ppmstereo.config import load_config
@@ -66,6 +67,33 @@ def test_eraser_only_touches_right_view():
     a = aug(raw, np.random.default_rng(0))
     np.testing.assert_allclose(a["left"], raw["left"], atol=1e-3)
     assert not np.allclose(a["right"], raw["right"], atol=1e-3)
+
+
+def test_eraser_both_views_fills_with_the_first_left_mean():
+    """The releases' eraser: both views of every frame, filled with frame 0's left mean colour."""
+    ds = SyntheticStereoVideo("train", 1, 3, 64, 128, seed=0, clean=True)
+    raw = ds.render(0)
+    aug = StereoVideoAugmentor(crop_size=(64, 128), brightness=0, contrast=0, saturation=(1, 1), hue=0,
+                               eraser_prob=1.0, eraser_views="both", eraser_fill="first_left_mean",
+                               spatial=False)
+    a = aug(raw, np.random.default_rng(0))
+    first_mean = np.asarray(raw["left"][0], np.float32).reshape(-1, 3).mean(axis=0)
+    for view in ("left", "right"):
+        for t in range(3):
+            changed = np.abs(a[view][t] - raw[view][t]).max(-1) > 1e-3
+            assert changed.any(), (view, t)
+            fills = np.unique(a[view][t][changed].round(2), axis=0)
+            # frame 0's left is erased first with its own mean; later fills see its rectangles
+            assert len(fills) <= 4
+    left0 = np.abs(a["left"][0] - raw["left"][0]).max(-1) > 1e-3
+    np.testing.assert_allclose(a["left"][0][left0][0], first_mean, atol=1e-3)
+
+
+def test_eraser_rejects_unknown_choices():
+    with pytest.raises(ValueError, match="eraser_views"):
+        StereoVideoAugmentor(eraser_views="left")
+    with pytest.raises(ValueError, match="eraser_fill"):
+        StereoVideoAugmentor(eraser_fill="zero")
 
 
 def test_masked_resize_does_not_bleed_invalid():

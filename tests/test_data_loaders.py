@@ -209,6 +209,22 @@ def test_dynamic_replica_eval_first_frames_and_norm_bounds(tmp_path):
     assert len(DynamicReplica(tmp_path, "test", sample_len=-1, sequences=["seq_b"])[0]["left"]) == 5
 
 
+def test_dynamic_replica_tiled_windows_for_a_non_train_split(tmp_path):
+    """The release trains on DR valid in non-overlapping 5-frame windows, a partial one dropped."""
+    _dr_tree(tmp_path, "valid", seqs=(("seq_a", 12), ("seq_b", 5)))
+    ds = DynamicReplica(tmp_path, "valid", sample_len=5, windows="tiled")
+    assert [(c.sequence, c.frames) for c in ds.clips] == [
+        ("seq_a", [0, 1, 2, 3, 4]), ("seq_a", [5, 6, 7, 8, 9]), ("seq_b", [0, 1, 2, 3, 4])]
+    assert len(DynamicReplica(tmp_path, "valid", sample_len=5)) == 2  # first: one per sequence
+    with pytest.raises(ValueError, match="windows"):
+        DynamicReplica(tmp_path, "valid", sample_len=5, windows="sliding")
+    with pytest.raises(ValueError, match="tiled"):
+        DynamicReplica(tmp_path, "valid", sample_len=-1, windows="tiled")
+    (tmp_path / "s.yaml").write_text("data:\n  test:\n    - {name: sintel, split: test, windows: tiled}\n")
+    with pytest.raises(ValueError, match="Dynamic Replica option"):
+        build_dataset(load_config(str(tmp_path / "s.yaml")).data, "test")
+
+
 def test_dynamic_replica_depth_optional_outside_train_and_errors(tmp_path):
     _dr_tree(tmp_path, "valid", seqs=(("seq_a", 4),), with_depth=False)
     ds = DynamicReplica(tmp_path, "valid", sample_len=4)

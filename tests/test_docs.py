@@ -96,7 +96,12 @@ def test_train_and_evaluate_configs_compose(page, tokens):
         assert (ROOT / config).is_file(), f"{page}: no config {config}"
         kept = [a for a in kept if a not in ("--config", config)]
         kept = ["--config", str(ROOT / config), *kept]
-    cfg, _ = parse_config(kept, default, "docs test")
+    if Path(tokens[i]).name == "train.py":  # train.py's own options (--dry-run, --gpus)
+        import train
+
+        cfg, _, _ = parse_config(kept, default, "docs test", add_options=train._options)
+    else:
+        cfg, _ = parse_config(kept, default, "docs test")
     assert cfg.model is not None
 
 

@@ -80,3 +80,36 @@ def test_padded_attention_is_exact(d, c, kk):
         torch.testing.assert_close(plain, out)
         assert none is None
     assert fused_head_size(128, 133) == 136 and fused_head_size(128, 128) == 128 and fused_head_size(32, 37) == 40
+
+
+def test_readout_dtype_bf16_casts_q_k_v_and_returns_fp32(monkeypatch):
+    """``memory.readout_dtype=bf16``: the release's flash call in bf16, its output back in fp32."""
+    calls = []
+    real = F.scaled_dot_product_attention
+
+    def spy(q, k, v, *args, **kwargs):
+        out = real(q, k, v, *args, **kwargs)
+        calls.append((q.dtype, k.dtype, v.dtype, q.shape[-2] == k.shape[-2]))
+        return out
+
+    monkeypatch.setattr(F, "scaled_dot_product_attention", spy)
+    outs = {}
+    for dtype in ("auto", "bf16"):
+        calls.clear()
+        torch.manual_seed(0)
+        cfg = load_config(TINY, [f"model.memory.readout_dtype={dtype}"]).model
+        model = build_model(cfg).eval()
+        for memory in model.memories:  # alpha = 0 at init would hide the read-out
+            memory.alpha.data.fill_(1.0)
+        left = torch.rand(1, 3, 3, 32, 64, generator=torch.Generator().manual_seed(0)) * 255
+        with torch.no_grad():
+            out = model(left, left.roll(-2, dims=-1), iters=2)
+        outs[dtype] = out.disparity
+        readout = [c for c in calls if not c[3]]  # the memory's call: L queries, K*S keys
+        assert readout and all(c[:3] == ((torch.bfloat16,) * 3 if dtype == "bf16" else (torch.float32,) * 3)
+                               for c in readout), (dtype, readout)
+    assert outs["bf16"].dtype == torch.float32
+    diff = (outs["bf16"] - outs["auto"]).abs().max().item()
+    assert 0 < diff < 0.5  # bf16 rounding, not a different network
+    with pytest.raises(ValueError, match="readout_dtype"):
+        build_model(load_config(TINY, ["model.memory.readout_dtype=fp16"]).model)

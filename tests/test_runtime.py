@@ -99,3 +99,18 @@ def test_autocast_modes():
         autocast(torch.device("cpu"), "fp16", option="eval.amp")
     with pytest.raises(UserError, match=r"eval\.amp must be one of"):
         autocast(torch.device("cpu"), "fp8", option="eval.amp")
+
+
+def test_tf32_only_on_cuda():
+    from ppmstereo.runtime import set_tf32
+
+    before = torch.backends.cuda.matmul.allow_tf32
+    try:
+        assert set_tf32(torch.device("cpu"), True) is False
+        assert torch.backends.cuda.matmul.allow_tf32 == before  # CPU: untouched
+        assert set_tf32(torch.device("cuda"), True) is True  # the flag is settable without a GPU
+        assert torch.backends.cuda.matmul.allow_tf32 is True
+        assert set_tf32(torch.device("cuda"), False) is False
+        assert torch.backends.cuda.matmul.allow_tf32 is False
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = before

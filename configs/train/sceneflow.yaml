@@ -1,17 +1,22 @@
 # The paper's SceneFlow recipe (PPMStereo §4.1, following DynamicStereo): paper model,
 # 320x512 crops, 5-frame clips, N = 10 training iterations, AdamW lr 3e-4, one-cycle schedule,
-# 180k steps, bf16 autocast. The paper model's frozen ConvNeXt-V2-Tiny context needs local
-# pretrained weights: add model.context.weights=/path/to/convnextv2_tiny_22k_384_ema.pt
-# (nothing is downloaded; training refuses to start without them).
+# 180k steps, bf16 autocast, 8 GPUs x 2 clips ("8x A100 (batch size = 2)" read as 2 per GPU, as
+# the release's README command runs it: 16 clips a step). Read from the paper's words that its
+# loss and augmentation are DynamicStereo's: the normalised decay 0.9^(15/(N-1)) and the eraser
+# on both views filled with the first left frame's mean (docs/training.md, the recipe table).
+# The paper model's frozen ConvNeXt-V2-Tiny context needs local pretrained weights: add
+# model.context.weights=/path/to/convnextv2_tiny_22k_384_ema.pt (nothing is downloaded;
+# training refuses to start without them).
 #
-# Batch size is per process. The recipe's global batch is 8 = 8 GPUs x train.batch_size 1;
-# on fewer GPUs raise train.batch_size to keep the global batch (e.g. 4 GPUs x 2).
+# Batch size is per process. On fewer GPUs raise train.batch_size to keep the global batch of 16
+# (e.g. 4 GPUs x 4), memory permitting (docs/benchmarks.md sizes a step). Check a recipe first:
+#   python train.py --config configs/train/sceneflow.yaml --dry-run
 #
 # Single node, 8 GPUs:
 #   torchrun --standalone --nproc_per_node 8 train.py --config configs/train/sceneflow.yaml
 #
 # Multi-node through torchrun's c10d rendezvous, e.g. SLURM with 2 nodes x 4 GPUs
-# (global batch 8 with batch_size 1):
+# (global batch 16 with batch_size 2):
 #   #!/bin/bash
 #   #SBATCH --nodes=2 --ntasks-per-node=1 --gpus-per-node=4 --cpus-per-task=32
 #   head=$(scontrol show hostnames "$SLURM_JOB_NODELIST" | head -n 1)
@@ -28,13 +33,18 @@ data:
   augment:
     enabled: true
     crop_size: [320, 512]
+    eraser_views: both            # DynamicStereo's eraser, which the paper follows
+    eraser_fill: first_left_mean
+
+loss:
+  gamma_mode: official            # DynamicStereo's 0.9^(15/(N-1)), the loss the paper inherits
 
 model:
   train_iters: 10
 
 train:
   steps: 180000
-  batch_size: 1
+  batch_size: 2                   # per GPU: 8 x 2 = 16 clips a step
   lr: 3.0e-4
   weight_decay: 1.0e-5
   eps: 1.0e-8

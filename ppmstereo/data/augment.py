@@ -9,11 +9,12 @@ deterministic.
   Symmetric (one draw for all frames of both views, the contrast mean taken over the whole
   clip, so the clip stays temporally consistent) unless, with ``asymmetric_prob``, every image
   gets its own draw.
-- **Eraser**: on the **right view only**, per frame with ``eraser_prob``, 1-2 rectangles filled
-  with that image's mean colour. DynamicStereo erases both views; we follow RAFT-Stereo: erasing
-  the right view simulates occlusions and missing matches, while erasing the left would erase
-  the reference pixels whose ground truth is still supervised (the loss would then ask for
-  disparity on pixels with no image content). Rectangle sides are 50-100 px at a 320-px crop
+- **Eraser**: per image with ``eraser_prob``, 1-2 rectangles. ``eraser_views``: ``both``
+  (DynamicStereo and the PPMStereo release, each view of each frame drawn on its own; the paper
+  follows DynamicStereo's augmentation) or ``right`` (ours, after RAFT-Stereo: erasing the right
+  view simulates occlusions and missing matches, while erasing the left erases reference pixels
+  whose ground truth is still supervised). ``eraser_fill``: ``first_left_mean`` (the releases:
+  the mean colour of the clip's first left frame) or ``image_mean`` (ours: the erased image's). Rectangle sides are 50-100 px at a 320-px crop
   height and scale with ``min(crop)``.
 - **Scale**: ``s = 2^U(min_scale, max_scale)``; with ``stretch_prob`` each axis is further
   multiplied by ``2^U(−max_stretch, max_stretch)``; each axis is clipped so that the resized clip
@@ -36,6 +37,8 @@ import numpy as np
 Arrays = Dict[str, np.ndarray]
 _LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 YJITTER_PX = 2
+ERASER_VIEWS = ("right", "both")
+ERASER_FILLS = ("image_mean", "first_left_mean")
 CROP_MARGIN = 8
 
 
@@ -69,6 +72,8 @@ class StereoVideoAugmentor:
         hue: float = 0.159,
         asymmetric_prob: float = 0.2,
         eraser_prob: float = 0.5,
+        eraser_views: str = "right",
+        eraser_fill: str = "image_mean",
         yjitter: bool = True,
         spatial: bool = True,
         photometric: bool = True,
@@ -83,6 +88,11 @@ class StereoVideoAugmentor:
         self.hue = float(hue)
         self.asymmetric_prob, self.eraser_prob = float(asymmetric_prob), float(eraser_prob)
         self.yjitter, self.spatial, self.photometric = bool(yjitter), bool(spatial), bool(photometric)
+        if eraser_views not in ERASER_VIEWS:
+            raise ValueError(f"data.augment.eraser_views must be one of {ERASER_VIEWS}, got {eraser_views!r}")
+        if eraser_fill not in ERASER_FILLS:
+            raise ValueError(f"data.augment.eraser_fill must be one of {ERASER_FILLS}, got {eraser_fill!r}")
+        self.eraser_views, self.eraser_fill = eraser_views, eraser_fill
 
     @classmethod
     def from_config(cls, cfg: Any) -> "StereoVideoAugmentor":
@@ -91,7 +101,8 @@ class StereoVideoAugmentor:
             crop_size=list(cfg.crop_size), min_scale=cfg.min_scale, max_scale=cfg.max_scale,
             stretch_prob=cfg.stretch_prob, max_stretch=cfg.max_stretch, brightness=cfg.brightness,
             contrast=cfg.contrast, saturation=list(cfg.saturation), hue=cfg.hue,
-            asymmetric_prob=cfg.asymmetric_prob, eraser_prob=cfg.eraser_prob, yjitter=cfg.yjitter,
+            asymmetric_prob=cfg.asymmetric_prob, eraser_prob=cfg.eraser_prob, eraser_views=cfg.eraser_views,
+            eraser_fill=cfg.eraser_fill, yjitter=cfg.yjitter,
         )
 
     def __call__(self, arrays: Arrays, rng: np.random.Generator) -> Arrays:
@@ -152,18 +163,24 @@ class StereoVideoAugmentor:
             out["left"], out["right"] = both[:t], both[t:]
 
     def _erase(self, out: Arrays, rng: np.random.Generator) -> None:
-        right = out["right"]
-        _, h, w, _ = right.shape
+        """Erase rectangles; frame by frame, left before right (the releases' loop order)."""
+        views = ("left", "right") if self.eraser_views == "both" else ("right",)
+        _, h, w, _ = out["right"].shape
         unit = min(self.crop) / 320.0
         lo, hi = max(1, int(round(50 * unit))), max(2, int(round(100 * unit)))
-        for i in range(right.shape[0]):
-            if rng.random() >= self.eraser_prob:
-                continue
-            mean = right[i].reshape(-1, 3).mean(axis=0)
-            for _ in range(int(rng.integers(1, 3))):
-                x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
-                dx, dy = int(rng.integers(lo, hi)), int(rng.integers(lo, hi))
-                right[i, y0 : y0 + dy, x0 : x0 + dx] = mean
+        for i in range(out["right"].shape[0]):
+            for view in views:
+                image = out[view][i]
+                if rng.random() >= self.eraser_prob:
+                    continue
+                # first_left_mean: taken at each erasure, so once the first left frame has been
+                # erased its rectangles count in later fills, as in the releases
+                source = out["left"][0] if self.eraser_fill == "first_left_mean" else image
+                fill = source.reshape(-1, 3).mean(axis=0)
+                for _ in range(int(rng.integers(1, 3))):
+                    x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
+                    dx, dy = int(rng.integers(lo, hi)), int(rng.integers(lo, hi))
+                    image[y0 : y0 + dy, x0 : x0 + dx] = fill
 
     # -- spatial --------------------------------------------------------------------------------
     def _spatial(self, out: Arrays, rng: np.random.Generator) -> Arrays:

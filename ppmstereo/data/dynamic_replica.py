@@ -21,9 +21,12 @@ Clips:
   (DynamicStereo's rule ``ref + stride·L < N``). DynamicStereo draws once at construction and
   *drops* a start whose stride does not fit; drawing among the fitting strides keeps the
   dataset length constant across epochs. Depth is required.
-- evaluation (any other split): the first ``sample_len`` (or ``first_n_frames``) frames of each
-  sequence, one clip per sequence (DynamicStereo's ``only_first_n_samples=1``; ``-1`` = all
-  frames). A shorter sequence raises instead of vanishing. Depth is optional there: a sequence
+- evaluation (any other split): with ``windows="first"`` the first ``sample_len`` (or
+  ``first_n_frames``) frames of each sequence, one clip per sequence (DynamicStereo's
+  ``only_first_n_samples=1``; ``-1`` = all frames); a shorter sequence raises instead of
+  vanishing. With ``windows="tiled"`` every non-overlapping window of ``sample_len`` frames,
+  a trailing partial window dropped: how the PPMStereo release tiles the ``valid`` split it
+  trains on. Depth is optional there: a sequence
   without depth files yields samples without ``disparity``/``valid``.
 """
 
@@ -43,6 +46,7 @@ from ppmstereo.data.errors import DatasetFormatError
 LAYOUT = __doc__.split("::", 1)[1].split("Disparity (", 1)[0].rstrip()
 CLIP_START_EVERY = 3
 MAX_STRIDE = 5
+EVAL_WINDOWS = ("first", "tiled")  # a non-train split: one clip per sequence | every window
 
 
 class DynamicReplica(StereoVideoDataset):
@@ -68,9 +72,15 @@ class DynamicReplica(StereoVideoDataset):
         sequences: Sequence[str] = (),
         augmentor: Optional[Augmentor] = None,
         seed: int = 0,
+        windows: str = "first",
     ) -> None:
         super().__init__(augmentor=augmentor, seed=seed)
         self.split, self.train = split, split == "train"
+        if windows not in EVAL_WINDOWS:
+            raise ValueError(f"Dynamic Replica windows must be one of {EVAL_WINDOWS}, got {windows!r}")
+        if windows == "tiled" and (self.train or sample_len <= 0):
+            raise ValueError("Dynamic Replica windows=tiled is for a non-train split with sample_len > 0")
+        self.windows = windows
         if self.train and sample_len <= 0:
             raise ValueError("Dynamic Replica training needs sample_len > 0")
         index_split = "test" if split.startswith("real/") else split
@@ -163,7 +173,8 @@ class DynamicReplica(StereoVideoDataset):
                 length = min(length, self.first_n_frames)
             if n < length:
                 raise DatasetFormatError(f"Dynamic Replica sequence {name!r} has {n} frames, fewer than {length}")
-            self.clips.append(self._clip(name, list(range(length))))
+            starts = range(0, n - length + 1, length) if self.windows == "tiled" else [0]
+            self.clips += [self._clip(name, list(range(r, r + length))) for r in starts]
 
     def _clip(self, name: str, idx: List[int]) -> Clip:
         seq = self.sequences[name]

@@ -74,7 +74,7 @@ def _dynamic_replica(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -
     return DynamicReplica(
         _root(data_cfg, "dynamic_replica"), split=spec.split, sample_len=spec.sample_len,
         first_n_frames=spec.first_n_frames, sequences=list(spec.sequences), augmentor=augmentor,
-        seed=data_cfg.augment.seed,
+        seed=data_cfg.augment.seed, windows=spec.windows,
     )
 
 
@@ -131,6 +131,8 @@ def build_dataset(data_cfg: Any, split: str) -> Dataset:
     for spec in specs:
         if spec.name not in DATASETS:
             raise ValueError(f"unknown dataset {spec.name!r} in data.{split}; registered: {sorted(DATASETS)}")
+        if spec.windows != "first" and spec.name != "dynamic_replica":
+            raise ValueError(f"data.{split}: windows={spec.windows!r} is a Dynamic Replica option, not {spec.name!r}'s")
         ds = DATASETS[spec.name](spec, data_cfg, augmentor)
         parts.append(ds if spec.repeat == 1 else RepeatStereo(ds, spec.repeat))
     return ConcatStereo(parts)

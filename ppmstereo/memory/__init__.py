@@ -28,7 +28,7 @@ from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selecti
 from .play import WEIGHT_MODES, LearnedTemporalPE, SinusoidTemporalPE
 from .policies import FullSelector, PPMSelector, RandomSelector
 from .qam import REDUNDANCIES, SIMILARITIES, official_softmax_scale
-from .readout import QK_INITS, V_INITS, AttentionMemory, NoMemory, attend, init_qk, init_v
+from .readout import QK_INITS, READOUT_DTYPES, V_INITS, AttentionMemory, NoMemory, attend, init_qk, init_v
 
 POLICIES = ("none", "full", "memflow", "latest", "random", "xmem", "rmem", "ppm")
 PE_KINDS = ("learned", "sinusoid")
@@ -106,6 +106,7 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
         qk_init=_choice("qk_init", cfg.qk_init, QK_INITS),
         qk_init_gain=cfg.qk_init_gain,
         v_init=_choice("v_init", cfg.v_init, V_INITS),
+        readout_dtype=_choice("readout_dtype", cfg.readout_dtype, READOUT_DTYPES),
     )
 
 

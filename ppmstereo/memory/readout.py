@@ -33,6 +33,10 @@ def fused_head_size(qk_dim: int, value_dim: int) -> int:
     return -(-max(qk_dim, value_dim) // HEAD_MULTIPLE) * HEAD_MULTIPLE
 
 
+# auto: the dtype autocast gives (fp32 without it) | bf16: always bf16, as the release's flash call
+READOUT_DTYPES = ("auto", "bf16")
+
+
 def attend(
     q: Tensor,
     k: Tensor,
@@ -207,8 +211,12 @@ class AttentionMemory(_ProjectedValues):
         qk_init: str = "default",
         qk_init_gain: float = 1.0,
         v_init: str = "default",
+        readout_dtype: str = "auto",
     ) -> None:
         super().__init__()
+        if readout_dtype not in READOUT_DTYPES:
+            raise ValueError(f"readout_dtype must be one of {READOUT_DTYPES}, got {readout_dtype!r}")
+        self.readout_dtype = readout_dtype
         if qk_init not in QK_INITS:
             raise ValueError(f"qk_init must be one of {QK_INITS}, got {qk_init!r}")
         if not qk_init_gain > 0:
@@ -314,7 +322,11 @@ class AttentionMemory(_ProjectedValues):
         # The per-slot mass only where the policy uses it: a bank of K slots evicts only when the
         # clip has more than K frames (at training T = K it never does).
         with_mass = self.selector.needs_mass and t > kf.shape[1]
+        if self.readout_dtype == "bf16":  # the release: q, k, v cast to bf16, the output to fp32
+            qf, kf, vf = (x.to(torch.bfloat16) for x in (qf, kf, vf))
         out, mass = attend(qf, kf, vf, valid=valid, scale=self.softmax_scale, with_mass=with_mass)
+        if self.readout_dtype == "bf16":
+            out, mass = out.float(), (None if mass is None else mass.float())
         out = out.reshape(b, t, h, w, c).permute(0, 1, 4, 2, 3)
         return out, (None if mass is None else mass.reshape(b, t, kf.shape[1]))
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import datetime
 import hashlib
 import os
+import secrets
+from pathlib import Path
 from dataclasses import dataclass
 from typing import Any, Iterator, Optional
 
@@ -19,6 +21,7 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import Sampler
 
+from ppmstereo.errors import UserError
 from ppmstereo.runtime import resolve_device
 
 
@@ -40,12 +43,14 @@ class DistInfo:
         return self.world_size > 1
 
 
-def init_distributed(device: str = "auto", backend: str = "auto") -> DistInfo:
+def init_distributed(device: str = "auto", backend: str = "auto", timeout_minutes: float = 30.0) -> DistInfo:
     """Join the ``torchrun`` process group if the environment defines one.
 
     Args:
         device: ``train.device`` (auto | cpu | cuda).
         backend: ``train.ddp_backend``; ``auto`` is NCCL on GPU and gloo on CPU.
+        timeout_minutes: ``train.dist_timeout_minutes``: how long a collective waits for a rank
+            before the job fails (NCCL's watchdog, gloo's timeout).
     """
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
@@ -56,7 +61,7 @@ def init_distributed(device: str = "auto", backend: str = "auto") -> DistInfo:
     if world_size > 1 and not dist.is_initialized():
         if backend == "auto":
             backend = "nccl" if dev.type == "cuda" else "gloo"
-        dist.init_process_group(backend=backend, timeout=datetime.timedelta(minutes=30))
+        dist.init_process_group(backend=backend, timeout=datetime.timedelta(minutes=timeout_minutes))
     return DistInfo(rank=rank, world_size=world_size, local_rank=local_rank, device=dev)
 
 
@@ -81,6 +86,33 @@ def any_true(flag: bool, info: DistInfo) -> bool:
     t = torch.tensor([1.0 if flag else 0.0], device=info.device)
     dist.all_reduce(t, op=dist.ReduceOp.MAX)
     return bool(t.item() > 0)
+
+
+def check_shared_dir(run_dir: Path, info: DistInfo) -> None:
+    """Fail fast unless every rank sees the same ``run_dir`` (resume needs one shared directory).
+
+    Rank 0 writes a random nonce into ``run_dir/.shared-check``; every rank must read it back.
+    On node-local disks the other nodes read nothing (or an old nonce), and each rank would
+    otherwise decide on its own whether to resume, after DDP broadcast the initial weights.
+    """
+    if not info.enabled:
+        return
+    nonce = secrets.token_hex(8) if info.is_main else ""
+    probe = run_dir / ".shared-check"
+    if info.is_main:
+        probe.write_text(nonce)
+    nonce = gather_objects(nonce, info)[0]
+    barrier(info)
+    try:
+        seen = probe.read_text()
+    except OSError:
+        seen = ""
+    blind = [r for r, ok in enumerate(gather_objects(seen == nonce, info)) if not ok]
+    if blind:
+        raise UserError(
+            f"run.dir {run_dir.parent} is not shared by every rank: rank(s) {blind} cannot read what rank 0 "
+            "wrote there; put run.dir on a file system all nodes mount (resume reads checkpoints/last.pt)"
+        )
 
 
 def mean_over_ranks(values: dict[str, float], info: DistInfo) -> dict[str, float]:

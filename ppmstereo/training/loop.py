@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from ppmstereo.checkpoint import load_checkpoint, load_pretrained, unwrap_model
 from ppmstereo.errors import UserError
-from ppmstereo.runtime import autocast, computes_on_cpu, flush_denormals
+from ppmstereo.runtime import autocast, computes_on_cpu, flush_denormals, set_tf32
 from ppmstereo.training.checkpoint import TrainState, restore_training_state, save_training_checkpoint
 from ppmstereo.training.distributed import (
     DistInfo,
@@ -174,6 +174,7 @@ def build_trainer(cfg: DictConfig, info: DistInfo, run_dir: Path) -> Trainer:
     from ppmstereo.losses import build_loss
     from ppmstereo.model import build_model
 
+    set_tf32(info.device, cfg.train.tf32)
     model = build_model(cfg.model).to(info.device)
     optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
     scheduler = build_scheduler(optimizer, cfg.train.lr, cfg.train.steps, cfg.train.pct_start)
