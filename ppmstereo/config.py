@@ -228,7 +228,9 @@ class DataConfig:
     roots: RootsConfig = field(default_factory=RootsConfig)
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-
+    # training: a corrupt or missing file raises (default) | replace (ppmstereo.data.faults)
+    on_error: str = "raise"
+    max_replaced_fraction: float = 0.001  # on_error=replace: stop when more of the clips read were replaced
 
 # --------------------------------------------------------------------------------------------
 # Run, training, evaluation
@@ -262,6 +264,11 @@ class TrainConfig:
     keep_last: int = 2
     val_every: int = 0  # 0 = only at the end, -1 = never
     val_max_sequences: int = -1  # validate on the first n sequences of data.val (-1 = all)
+    # validation's precision: auto = bf16 on CUDA (an fp32 full-resolution window needs ~33 GiB,
+    # docs/benchmarks.md), fp32 on CPU | none | bf16. eval.amp (evaluation tables) is separate.
+    val_amp: str = "auto"
+    dist_timeout_minutes: float = 30.0  # a collective waiting longer fails the job (NCCL watchdog)
+    stop_signals: List[str] = field(default_factory=lambda: ["SIGTERM", "SIGUSR1"])  # save last.pt, exit
     log_every: int = 10
     image_every: int = 200
     max_nonfinite: int = 5  # stop after this many non-finite losses in a row

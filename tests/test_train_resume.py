@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import torch
 
 from ppmstereo.training.checkpoint import load_checkpoint
@@ -55,9 +56,45 @@ def _run(cmd: list[str]) -> None:
     assert done.returncode == 0, done.stderr[-3000:]
 
 
-def test_sigkill_and_resume_is_bit_identical(tmp_path):
-    _run(_command(tmp_path, "straight"))
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory) -> dict:
+    """An uninterrupted run's final checkpoint."""
+    root = tmp_path_factory.mktemp("straight")
+    _run(_command(root, "straight"))
+    return load_checkpoint(root / "straight" / "checkpoints" / "last.pt")
 
+
+def _assert_same_run(a: dict, b: dict) -> None:
+    assert a["step"] == b["step"] == STEPS
+    assert a["data_position"] == b["data_position"]
+    assert a["model"].keys() == b["model"].keys()
+    differ = [k for k in a["model"] if not torch.equal(a["model"][k], b["model"][k])]
+    assert not differ, f"weights differ after resume: {differ[:5]}"
+    for state_a, state_b in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
+        assert all(torch.equal(state_a[k], state_b[k]) for k in state_a)
+
+
+def test_sigterm_saves_at_the_next_step_and_resumes_bit_identical(tmp_path, straight):
+    """A preempted job (SIGTERM, as SLURM sends before a requeue) saves last.pt and exits 0."""
+    cmd = _command(tmp_path, "stopped") + ["train.save_every=100"]  # no periodic save to fall back on
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "stopped" / "train.log"
+    deadline = time.monotonic() + 240
+    while proc.poll() is None and time.monotonic() < deadline:
+        if log.exists() and "step 3/" in log.read_text():
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err[-3000:]
+    stopped = load_checkpoint(tmp_path / "stopped" / "checkpoints" / "last.pt")
+    assert 3 <= stopped["step"] < STEPS, "the run ended before the signal"
+    assert f"stopped by SIGTERM at step {stopped['step']}" in log.read_text()
+    _run(cmd)
+    _assert_same_run(straight, load_checkpoint(tmp_path / "stopped" / "checkpoints" / "last.pt"))
+
+
+def test_sigkill_and_resume_is_bit_identical(tmp_path, straight):
     cmd = _command(tmp_path, "killed")
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = tmp_path / "killed" / "checkpoints" / "last.pt"
@@ -74,12 +111,4 @@ def test_sigkill_and_resume_is_bit_identical(tmp_path):
     log = (tmp_path / "killed" / "train.log").read_text()
     assert f"resumed from" in log and f"at step {killed_at}" in log
 
-    a = load_checkpoint(tmp_path / "straight" / "checkpoints" / "last.pt")
-    b = load_checkpoint(tmp_path / "killed" / "checkpoints" / "last.pt")
-    assert a["step"] == b["step"] == STEPS
-    assert a["data_position"] == b["data_position"]
-    assert a["model"].keys() == b["model"].keys()
-    differ = [k for k in a["model"] if not torch.equal(a["model"][k], b["model"][k])]
-    assert not differ, f"weights differ after resume: {differ[:5]}"
-    for state_a, state_b in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
-        assert all(torch.equal(state_a[k], state_b[k]) for k in state_a)
+    _assert_same_run(straight, load_checkpoint(tmp_path / "killed" / "checkpoints" / "last.pt"))

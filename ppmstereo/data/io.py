@@ -45,6 +45,11 @@ def _imread(path: PathLike) -> np.ndarray:
     return img
 
 
+def decode_image(path: PathLike) -> np.ndarray:
+    """Any image as stored (8- or 16-bit, any channels): a full decode, for checking files."""
+    return _imread(path)
+
+
 # ---------------------------------------------------------------------------------------------
 # Images
 # ---------------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ Payload keys written by the training loop, besides ``format``/``version``/``conf
     rng, rng_per_rank    capture_rng_state() output (rank 0's, and every rank's)
     world_size           processes of the run that wrote it
     nonfinite_streak, nonfinite_total   non-finite-loss counters
+    validated_step                      the last step whose validation finished
 """
 
 from __future__ import annotations
@@ -67,6 +68,9 @@ class TrainState:
     index: int = 0
     nonfinite_streak: int = 0
     nonfinite_total: int = 0
+    validated_step: int = 0  # the last step whose validation finished
+    clips_read: int = 0  # by this rank (data.on_error=replace counts against it)
+    replaced_total: int = 0  # samples data.on_error=replace swapped on this rank
 
 
 def restore_training_state(tr: "Trainer", payload: dict, path: Path) -> TrainState:
@@ -89,9 +93,18 @@ def restore_training_state(tr: "Trainer", payload: dict, path: Path) -> TrainSta
         step=int(payload["step"]), epoch=int(position["epoch"]), index=int(position["index"]),
         nonfinite_streak=int(payload.get("nonfinite_streak", 0)),
         nonfinite_total=int(payload.get("nonfinite_total", 0)),
+        validated_step=int(payload.get("validated_step", payload["step"])),  # older files: assume done
+        clips_read=_this_ranks(payload, "clips_read_per_rank", tr.info),
+        replaced_total=_this_ranks(payload, "replaced_per_rank", tr.info),
     )
     tr.logger.info(f"resumed from {path} at step {state.step} (epoch {state.epoch}, batch {state.index})")
     return state
+
+
+def _this_ranks(payload: dict, key: str, info: Any) -> int:
+    """This rank's entry of a per-rank counter (0 if absent or saved at another world size)."""
+    values = payload.get(key) or []
+    return int(values[info.rank]) if len(values) == info.world_size else 0
 
 
 def _restore_schedule(tr: "Trainer", saved: dict, step: int) -> None:
@@ -131,6 +144,7 @@ def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
 def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:
     """Write ``step_XXXXXX.pt`` and ``last.pt`` (rank 0), prune to ``keep_last``; all ranks wait."""
     rng_states = gather_objects(capture_rng_state(), tr.info)
+    counts = gather_objects((state.clips_read, state.replaced_total), tr.info)
     barrier(tr.info)
     if tr.info.is_main:
         payload = {
@@ -147,6 +161,9 @@ def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:
             "world_size": tr.info.world_size,
             "nonfinite_streak": state.nonfinite_streak,
             "nonfinite_total": state.nonfinite_total,
+            "validated_step": state.validated_step,
+            "clips_read_per_rank": [c for c, _ in counts],
+            "replaced_per_rank": [r for _, r in counts],
         }
         ckpt_dir = tr.checkpoint_dir
         # last.pt first: resume reads it, so a kill between the two writes loses nothing.

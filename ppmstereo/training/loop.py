@@ -34,12 +34,16 @@ from ppmstereo.training.distributed import (
     any_true,
     barrier,
     check_replicas_in_sync,
+    check_shared_dir,
     cleanup_distributed,
+    gather_objects,
     init_distributed,
     mean_over_ranks,
     wrap_ddp,
 )
 from ppmstereo.training.logging import RunLogger, visual_summary
+from ppmstereo.data.faults import TooManyBadSamples, load_or_replace
+from ppmstereo.training.signals import StopRequest, TrainingStopped
 from ppmstereo.training.optim import (
     build_grad_scaler,
     build_optimizer,
@@ -68,6 +72,7 @@ class Trainer:
     logger: RunLogger
     meter: dict = field(default_factory=dict)
     last_logged: dict = field(default_factory=dict)  # the progress bar's loss, from the last logging step
+    stop: Optional[StopRequest] = None  # stop signals (SIGTERM, SIGUSR1) seen by this process
 
     @property
     def bare_model(self) -> nn.Module:
@@ -85,8 +90,12 @@ class SeededDataset(Dataset):
     whether the run was resumed; the caller's RNG states are restored afterwards.
     """
 
-    def __init__(self, inner: Dataset, seed: int) -> None:
-        self.inner, self.seed, self.epoch = inner, seed, 0
+    def __init__(self, inner: Dataset, seed: int, on_error: str = "raise") -> None:
+        from ppmstereo.data.faults import ON_ERROR
+
+        if on_error not in ON_ERROR:
+            raise UserError(f"data.on_error must be one of {ON_ERROR}, got {on_error!r}")
+        self.inner, self.seed, self.epoch, self.on_error = inner, seed, 0, on_error
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -103,7 +112,9 @@ class SeededDataset(Dataset):
         np.random.seed(sample_seed)
         torch.random.default_generator.manual_seed(sample_seed)  # CPU only: leave CUDA's alone
         try:
-            return self.inner[index]
+            # a replacement is read under this index's seeds: a resumed run replaces it the same way
+            return load_or_replace(self.inner.__getitem__, index, len(self.inner), self.seed, self.epoch,
+                                   self.on_error)
         finally:
             random.setstate(saved[0])
             np.random.set_state(saved[1])
@@ -145,7 +156,7 @@ def build_train_loader(
     from ppmstereo.data import build_dataset, collate_stereo
     from ppmstereo.data.workers import init_loader_worker
 
-    dataset = SeededDataset(build_dataset(cfg.data, "train"), seed=cfg.train.seed)
+    dataset = SeededDataset(build_dataset(cfg.data, "train"), seed=cfg.train.seed, on_error=cfg.data.on_error)
     sampler = ResumableShardSampler(
         len(dataset), rank=info.rank, world_size=info.world_size, seed=cfg.train.seed
     )
@@ -283,6 +294,7 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
     for batch in tr.loader:
         tr.meter["lr"] = tr.optimizer.param_groups[0]["lr"]  # the lr this step used
         stats_step = _is_log_step(tr, state.step + 1)
+        _count_replaced(tr, state, batch)
         metrics, applied, out = train_step(tr, batch, memory_stats=stats_step)
         _step_schedule(tr, applied)
         state.step += 1
@@ -294,15 +306,40 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
             _log_memory(tr, state.step, out)
         if cfg.image_every > 0 and state.step % cfg.image_every == 0:
             _log_images(tr, state.step, batch, out)
-        if cfg.val_every > 0 and state.step % cfg.val_every == 0:
-            run_validation(tr, state.step)
-        if cfg.save_every > 0 and state.step % cfg.save_every == 0:
+        validate_now = validation_due(tr.cfg, state.step) and state.step < cfg.steps
+        saved = validate_now or (cfg.save_every > 0 and state.step % cfg.save_every == 0)
+        if saved:  # on disk before validation, so a crash there loses no training
             save_training_checkpoint(tr, state)
+        if validate_now:
+            validate_and_record(tr, state)
+        if tr.stop is not None and any_true(tr.stop.requested is not None, tr.info):
+            stop_at_boundary(tr, state, saved)
         tick = time.perf_counter()
         if state.step >= cfg.steps:
             return
     state.epoch += 1
     state.index = 0
+
+
+REPLACED_GRACE = 10  # replacements always tolerated, so that the first few clips cannot trip the rate
+
+
+def _count_replaced(tr: Trainer, state: TrainState, batch: Any) -> None:
+    """Count (and log) samples that ``data.on_error=replace`` swapped; stop above the set rate."""
+    replaced = [m["replaced"] for m in batch.meta if "replaced" in m]
+    state.clips_read += len(batch.meta)
+    for r in replaced:
+        tr.logger.warning(f"step {state.step + 1}: sample {r['index']} replaced by {r['by']}: {r['error']}")
+    state.replaced_total += len(replaced)
+    if tr.cfg.data.on_error != "replace":
+        return
+    limit = tr.cfg.data.max_replaced_fraction
+    # every rank decides together (one all-reduce a step, only under on_error=replace)
+    if any_true(state.replaced_total > max(REPLACED_GRACE, limit * state.clips_read), tr.info):
+        raise TooManyBadSamples(
+            f"{state.replaced_total} of {state.clips_read} clips read on rank {tr.info.rank} were replaced "
+            f"(a rank above data.max_replaced_fraction={limit}); run scripts/check_dataset.py on this config"
+        )
 
 
 def _step_schedule(tr: Trainer, applied: bool) -> None:
@@ -407,9 +444,31 @@ def _log_images(tr: Trainer, step: int, batch: Any, out: Any) -> None:
     tr.logger.images(step, images, "train")
 
 
+def validation_amp(cfg: DictConfig, device: torch.device) -> str:
+    """``train.val_amp``: ``auto`` is bf16 on CUDA and fp32 elsewhere."""
+    amp = cfg.train.val_amp
+    if amp == "auto":
+        return "bf16" if device.type == "cuda" else "none"
+    return amp
+
+
+def validation_shard(count: int, info: Optional[DistInfo]) -> range:
+    """The validation sequences this rank evaluates: every ``world_size``-th from its rank."""
+    if info is None or not info.enabled:
+        return range(count)
+    return range(info.rank, count, info.world_size)
+
+
 @torch.no_grad()
-def validate(model: nn.Module, cfg: DictConfig, device: torch.device) -> dict[str, float]:
-    """Windowed inference (docs/protocol.md) + sequence metrics on ``cfg.data.val``, frame-weighted."""
+def validate(
+    model: nn.Module, cfg: DictConfig, device: torch.device, info: Optional[DistInfo] = None
+) -> dict[str, float]:
+    """Windowed inference (docs/protocol.md) + sequence metrics on ``cfg.data.val``, frame-weighted.
+
+    With ``info`` of a distributed run every rank evaluates its shard (:func:`validation_shard`);
+    the per-sequence results are gathered and combined in sequence order on every rank, the
+    numbers one process gets.
+    """
     from ppmstereo.data import build_dataset
     from ppmstereo.evaluation.inference import windowed_inference
     from ppmstereo.evaluation.metrics import aggregate, sequence_metrics
@@ -418,32 +477,61 @@ def validate(model: nn.Module, cfg: DictConfig, device: torch.device) -> dict[st
     count = len(dataset) if cfg.train.val_max_sequences < 0 else min(len(dataset), cfg.train.val_max_sequences)
     was_training = model.training
     model.eval()
+    amp = validation_amp(cfg, device)
     results = []
-    for index in range(count):
+    for index in validation_shard(count, info):
         sample = dataset[index]
         if "disparity" not in sample:
             raise UserError(f"validation set {cfg.data.val[0].name!r} has no ground truth")
         pred = windowed_inference(
             model, sample["left"].to(device), sample["right"].to(device),
             kernel_size=cfg.eval.kernel_size, stride=cfg.eval.stride, iters=cfg.model.test_iters,
-            windows=cfg.eval.windows,
+            windows=cfg.eval.windows, amp=amp,
         )
         pred = pred.abs() if cfg.eval.abs_disparity else pred  # as evaluate.py scores it
         metrics = sequence_metrics(pred.cpu(), sample["disparity"], sample["valid"], tepe=cfg.eval.tepe)
-        results.append((metrics, int(sample["left"].shape[0])))
+        results.append((index, metrics, int(sample["left"].shape[0])))
     model.train(was_training)
-    return aggregate(results) if results else {}
+    if info is not None and info.enabled:
+        results = [r for part in gather_objects(results, info) for r in part]
+    results.sort(key=lambda r: r[0])
+    return aggregate([(m, n) for _, m, n in results]) if results else {}
+
+
+def stop_at_boundary(tr: Trainer, state: TrainState, saved: bool) -> None:
+    """A stop signal arrived: save ``last.pt`` (unless this step just did) and end the run."""
+    if not saved:
+        save_training_checkpoint(tr, state)
+    what = tr.stop.requested or "a stop signal on another rank"
+    raise TrainingStopped(f"stopped by {what} at step {state.step}; checkpoints/last.pt is saved and the "
+                          "same command resumes")
 
 
 def run_validation(tr: Trainer, step: int) -> None:
-    """Validate on rank 0 and log; the other ranks wait."""
+    """Validate on every rank's shard, combine, log on rank 0 (the allocator's cache released first)."""
+    start = time.perf_counter()
+    if tr.info.device.type == "cuda":
+        torch.cuda.empty_cache()  # the training step's cached blocks, for the validation windows
+    metrics = validate(tr.bare_model, tr.cfg, tr.info.device, tr.info)
+    if tr.info.device.type == "cuda":
+        torch.cuda.empty_cache()
     if tr.info.is_main:
-        start = time.perf_counter()
-        metrics = validate(tr.bare_model, tr.cfg, tr.info.device)
         tr.logger.scalars(step, metrics, "val")
         text = " ".join(f"{k}={v:.4g}" for k, v in sorted(metrics.items()))
-        tr.logger.info(f"validation at step {step} ({time.perf_counter() - start:.1f}s): {text}")
+        tr.logger.info(f"validation at step {step} ({time.perf_counter() - start:.1f}s, "
+                       f"{tr.info.world_size} rank(s)): {text}")
     barrier(tr.info)
+
+
+def validation_due(cfg: DictConfig, step: int) -> bool:
+    """Whether ``step`` is validated: every ``train.val_every`` steps, and the last step unless -1."""
+    every = cfg.train.val_every
+    return step > 0 and every >= 0 and ((every > 0 and step % every == 0) or step == cfg.train.steps)
+
+
+def validate_and_record(tr: Trainer, state: TrainState) -> None:
+    run_validation(tr, state.step)
+    state.validated_step = state.step
 
 
 def configure_determinism(cfg: DictConfig, device: torch.device) -> tuple[bool, bool, bool]:
@@ -490,18 +578,25 @@ def run_training(cfg: DictConfig, command: Optional[list[str]] = None) -> Path:
 
 
 def _run_training(cfg: DictConfig, command: Optional[list[str]]) -> Path:
-    info = init_distributed(cfg.train.device, cfg.train.ddp_backend)
+    info = init_distributed(cfg.train.device, cfg.train.ddp_backend, cfg.train.dist_timeout_minutes)
     tr: Optional[Trainer] = None
     previous = configure_determinism(cfg, info.device)
+    stop = StopRequest.install(cfg.train.stop_signals)
     try:
         run_dir = prepare_run_dir(cfg, command, info)
+        check_shared_dir(run_dir, info)
         seed_everything(cfg.train.seed + info.rank)
         tr = build_trainer(cfg, info, run_dir)
+        tr.stop = stop
         state = restore_or_init(tr)
         tr.logger.start(state.step)
-        _train_to_end(tr, state)
+        try:
+            _train_to_end(tr, state)
+        except TrainingStopped as stopped:
+            tr.logger.info(str(stopped))
         return run_dir
     finally:
+        stop.uninstall()
         if tr is not None:
             tr.logger.close()
         cleanup_distributed()
@@ -511,6 +606,12 @@ def _run_training(cfg: DictConfig, command: Optional[list[str]]) -> Path:
 def _train_to_end(tr: Trainer, state: TrainState) -> None:
     """The epoch loop, final validation and save, and the replica check."""
     cfg = tr.cfg.train
+    if state.validated_step < state.step and validation_due(tr.cfg, state.step):
+        tr.logger.info(f"step {state.step} was saved but not validated (the run stopped during its "
+                       "validation): validating it first")
+        validate_and_record(tr, state)
+        if state.step >= cfg.steps:
+            save_training_checkpoint(tr, state)
     if state.step >= cfg.steps:
         tr.logger.info(f"run already complete at step {state.step} (train.steps={cfg.steps})")
         return
@@ -520,10 +621,11 @@ def _train_to_end(tr: Trainer, state: TrainState) -> None:
     )
     while state.step < cfg.steps:
         train_one_epoch(tr, state)
-    if cfg.val_every == 0 or (cfg.val_every > 0 and state.step % cfg.val_every != 0):
-        run_validation(tr, state.step)
     if cfg.save_every <= 0 or state.step % cfg.save_every != 0:
-        save_training_checkpoint(tr, state)
+        save_training_checkpoint(tr, state)  # the final weights on disk before the final validation
+    if validation_due(tr.cfg, state.step) and state.validated_step < state.step:
+        validate_and_record(tr, state)
+        save_training_checkpoint(tr, state)  # records that it was validated
     digest = check_replicas_in_sync(tr.bare_model, tr.info)
     if tr.info.enabled:
         tr.logger.info(f"replicas identical on {tr.info.world_size} ranks, weights sha1 {digest}")
