@@ -316,6 +316,16 @@ def _build_update_block(upd: Any, *, corr_channels: int, hidden_dim: int, contex
     )
 
 
+def _build_memory_apart(mcfg: Any, scale: int, **kwargs: Any) -> MemoryReadout:
+    """One scale's memory, initialised from its own generator (seeded from ``torch.initial_seed()``
+    and the scale), so that the global stream every other module draws from is the same whatever
+    the policy: for one seed, ``none`` and every memory share all their non-memory initial weights
+    (a fair pairing in seeded ablations)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed((torch.initial_seed() * 1_000_003 + 7_919 * (scale + 1)) % (2**63 - 1))
+        return build_memory(mcfg, **kwargs)
+
+
 def build_model(cfg: Any) -> PPMStereo:
     """Build :class:`PPMStereo` from the ``model`` section of a config (``load_config(...).model``)."""
     enc, upd = cfg.encoder, cfg["update"]  # attribute access would hit DictConfig.update
@@ -331,8 +341,8 @@ def build_model(cfg: Any) -> PPMStereo:
     corr = Correlation1D(cfg.corr.levels, cfg.corr.radius, cfg.corr.impl, cfg.corr.pool)
     memories, blocks = [], []
     for i in range(len(SCALES)):  # separate weights per scale (the release's different_update_blocks)
-        memories.append(build_memory(cfg.memory, context_dim=cfg.context_dim, value_dim=upd.motion_dim,
-                                     with_values=upd.confidence))
+        memories.append(_build_memory_apart(cfg.memory, i, context_dim=cfg.context_dim, value_dim=upd.motion_dim,
+                                            with_values=upd.confidence))
         blocks.append(_build_update_block(
             upd, corr_channels=corr.out_channels, hidden_dim=cfg.hidden_dim, context_dim=cfg.context_dim,
             coarsest=i == 0,

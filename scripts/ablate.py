@@ -280,6 +280,58 @@ def format_criterion(checks: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def paired_t_interval(differences: Sequence[float], level: float = 0.95) -> tuple[float, float, float]:
+    """Mean of per-seed paired differences and its two-sided Student-t interval (n - 1 dof).
+
+    Returns ``(mean, low, high)``; the interval is NaN with fewer than two differences.
+    """
+    from scipy.stats import t as student_t
+
+    d = [float(x) for x in differences]
+    if not d:
+        return math.nan, math.nan, math.nan
+    mean = statistics.fmean(d)
+    if len(d) < 2:
+        return mean, math.nan, math.nan
+    half = float(student_t.ppf(0.5 + level / 2, len(d) - 1)) * statistics.stdev(d) / math.sqrt(len(d))
+    return mean, mean - half, mean + half
+
+
+def paired_differences(rows: Sequence[dict[str, Any]], reference: str) -> list[dict[str, Any]]:
+    """Per config and metric: reference minus config on each seed both ran (positive = config lower),
+    with the mean and a 95 % paired t-interval (:func:`paired_t_interval`)."""
+    by_config: dict[str, dict[int, dict[str, Any]]] = {}
+    for row in rows:
+        by_config.setdefault(row["config"], {})[int(row["seed"])] = row["metrics"]
+    ref = by_config.get(reference)
+    if ref is None:
+        return []
+    out = []
+    for name, seeds in by_config.items():
+        if name == reference:
+            continue
+        common = sorted(set(seeds) & set(ref))
+        for label, key in CRITERION_KEYS:
+            pairs = [(ref[s].get(key), seeds[s].get(key)) for s in common]
+            diffs = [a - b for a, b in pairs if a is not None and b is not None]
+            mean, low, high = paired_t_interval(diffs)
+            out.append({"config": name, "reference": reference, "metric": label, "differences": diffs,
+                        "mean": mean, "low": low, "high": high,
+                        "excludes_zero": bool(low > 0 or high < 0) if not math.isnan(low) else False})
+    return out
+
+
+def format_paired(checks: Sequence[dict[str, Any]]) -> str:
+    lines = ["Paired per seed (reference − config; > 0: the config is lower), 95 % Student-t interval:"]
+    for c in checks:
+        lines.append(
+            f"- {c['config']} vs {c['reference']}, {c['metric']}: {c['mean']:+.4f} "
+            f"[{c['low']:+.4f}, {c['high']:+.4f}], n = {len(c['differences'])}; "
+            f"excludes 0: {'yes' if c['excludes_zero'] else 'no'}"
+        )
+    return "\n".join(lines)
+
+
 def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("ablations", nargs="*", type=Path, help="configs/ablation/*.yaml files")
@@ -331,12 +383,15 @@ def write_report(rows: Sequence[dict[str, Any]], out: Path, seeded: bool, refere
     else:
         groups = group_seeds(rows)
         checks = criterion(groups, reference)
+        paired = paired_differences(rows, reference)
         table = format_seeded_table(groups, zero)
         if checks:
             table += "\n\n" + format_criterion(checks)
+        if paired:
+            table += "\n\n" + format_paired(paired)
         (out / "ablation_seeds.json").write_text(
-            json.dumps({"groups": groups, "criterion": checks, "steps": steps, "seeds": seeds},
-                       indent=2, default=str)
+            json.dumps({"groups": groups, "criterion": checks, "paired": paired, "steps": steps,
+                        "seeds": seeds}, indent=2, default=str)
         )
     (out / "ablation.md").write_text(table + "\n")
     return table

@@ -91,3 +91,23 @@ def test_alpha_column_runs_coarse_to_fine(ablate):
     (group,) = ablate.group_seeds([row])
     assert list(group["memory"]) == ["1/16", "1/8", "1/4"]
     assert "| 0.160, 0.800, 0.400 |" in ablate.format_seeded_table([group])
+
+
+def test_paired_t_interval_on_hand_made_numbers(ablate):
+    # differences 0.1, 0.2, 0.05: mean 0.11667, sd 0.076376, se 0.044096, t(0.975, 2) = 4.302653
+    mean, low, high = ablate.paired_t_interval([0.1, 0.2, 0.05])
+    assert mean == pytest.approx(0.116667, abs=1e-6)
+    assert (high - mean) == pytest.approx(4.302653 * 0.076376 / 3 ** 0.5, rel=1e-5)
+    assert low < 0 < high
+    assert ablate.paired_t_interval([0.1])[1] != ablate.paired_t_interval([0.1])[1]  # NaN for n = 1
+
+
+def test_paired_differences_pair_by_seed(ablate, tmp_path):
+    rows = [_row("buffer_none", s, 1.0, t, 2.0) for s, t in enumerate([1.0, 1.2, 1.1])]
+    rows += [_row("buffer_ppm", s, 1.0, t, 1.5) for s, t in zip([2, 0, 1], [1.05, 0.9, 1.0])]
+    paired = {c["metric"]: c for c in ablate.paired_differences(rows, "buffer_none")}
+    assert paired["TEPE"]["differences"] == pytest.approx([0.1, 0.2, 0.05])
+    assert not paired["TEPE"]["excludes_zero"]
+    assert paired["EPE deg."]["mean"] == pytest.approx(0.5)  # constant 0.5: sd 0, the interval is that point
+    table = ablate.write_report(rows, tmp_path, seeded=True, reference="buffer_none", steps=1, seeds=3)
+    assert "95 % Student-t interval" in table and "excludes 0: no" in table
