@@ -55,14 +55,12 @@ def clip_files(dataset: object) -> list[Path]:
     """Every file the clips of ``dataset`` read (images, GT, occlusion), sorted, once each."""
     files = set()
     for leaf in _leaves(dataset):
-        for clip in getattr(leaf, "clips", []):  # the procedural dataset has none
-            files.update(clip.left)
-            files.update(clip.right)
-            files.update(clip.disparity or [])
-            for value in (clip.extra or {}).values():
-                if isinstance(value, (list, tuple)):
-                    files.update(v for v in value if isinstance(v, (str, Path)))
-    return sorted(Path(f) for f in files)
+        for clip in getattr(leaf, "clips", []):
+            lists = [clip.left, clip.right, clip.disparity or []]
+            lists += [v for v in (clip.extra or {}).values() if isinstance(v, (list, tuple))]
+            for paths in lists:  # the procedural dataset's clips name no files
+                files.update(Path(p) for p in paths if isinstance(p, (str, Path)))
+    return sorted(files)
 
 
 def structural_fault(path: Path) -> Optional[str]:

@@ -62,3 +62,5 @@ def test_structural_and_full_modes_and_shards(tmp_path, capsys):
     total = int(first.split()[0])
     assert sum(counts) == total and max(counts) - min(counts) <= 1
     assert check.main(["--config", config, "--shard", "3/3"]) == 2
+    # the procedural dataset reads no files: nothing to check, all good
+    assert check.main(["--config", str(ROOT / "configs" / "train" / "synthetic.yaml")]) == 0
