@@ -24,7 +24,8 @@ from typing import Iterable, Iterator, Optional
 from tqdm import tqdm
 
 from ppmstereo.config import load_config
-from ppmstereo.data import build_dataset, io
+from ppmstereo.data import build_spec_dataset, io
+from ppmstereo.data.errors import CorruptFileError
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"
@@ -96,17 +97,13 @@ def structural_fault(path: Path) -> Optional[str]:
 
 
 def _pfm_fault(path: Path, size: int) -> Optional[str]:
+    """The header must parse and the file hold exactly its ``W x H x C`` floats."""
     with open(path, "rb") as f:
-        lines = [f.readline() for _ in range(3)]
-        offset = f.tell()
-    kind = lines[0].strip()
-    if kind not in (b"Pf", b"PF"):
-        return f"not a PFM (header {lines[0][:8]!r})"
-    try:
-        width, height = (int(v) for v in lines[1].split())
-    except ValueError:
-        return f"malformed PFM size line {lines[1][:32]!r}"
-    expected = offset + width * height * (3 if kind == b"PF" else 1) * 4
+        try:
+            channels, width, height, _ = io.read_pfm_header(f, path)
+        except CorruptFileError as exc:
+            return str(exc)
+        expected = f.tell() + width * height * channels * 4
     if size != expected:
         return f"PFM of {width}x{height} needs {expected} bytes, the file has {size}"
     return None
@@ -151,7 +148,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     for split in args.splits:
         for spec in cfg.data[split]:
             try:
-                files.update(clip_files(build_dataset(_one(cfg, split, spec), split)))
+                files.update(clip_files(build_spec_dataset(cfg.data, split, spec)))
             except (ValueError, OSError) as exc:  # missing root, corrupt index, short sequence
                 bad.append({"path": f"data.{split}: {spec.name} {spec.split}", "fault": str(exc).splitlines()[0]})
     mine = sorted(files)[index::count]
@@ -164,13 +161,6 @@ def main(argv: Optional[list[str]] = None) -> int:
     if args.out:
         Path(args.out).write_text(json.dumps(bad, indent=1))
     return 1 if bad else 0
-
-
-def _one(cfg, split: str, spec):
-    """``cfg.data`` with ``split`` holding only ``spec``."""
-    from omegaconf import OmegaConf
-
-    return OmegaConf.merge(cfg.data, {split: [OmegaConf.to_container(spec)]})
 
 
 if __name__ == "__main__":

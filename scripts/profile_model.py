@@ -207,27 +207,14 @@ def memory_scaling(args: argparse.Namespace) -> None:
 
 def measure_worker(args: argparse.Namespace) -> dict:
     """Two real CPU training steps as the estimator traces them; the peak RSS growth (MiB)."""
-    from ppmstereo.losses import build_loss
-    from ppmstereo.runtime import autocast
-    from ppmstereo.training.optim import build_optimizer
+    from ppmstereo.training.memory_estimate import random_clip, take_training_steps, training_parts
 
     cfg = load_config(args.config, args.overrides)
     before = rss_mib()
     torch.manual_seed(0)
-    model = build_model(cfg.model).train()
-    optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
-    loss_fn = build_loss(cfg.loss)
-    shape = (args.batches[0], args.frames, 3, args.height, args.width)
-    left, right = torch.rand(shape) * 255, torch.rand(shape) * 255
-    gt = torch.rand(shape[0], shape[1], 1, *shape[3:]) * 64
-    for _ in range(2):
-        with autocast(torch.device("cpu"), args.amps[0], option="--amps"):
-            out = model(left, right, iters=cfg.model.train_iters)
-        loss, _ = loss_fn(out.predictions, out.confidences, gt, torch.ones_like(gt))
-        loss.backward()
-        del out, loss
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
+    model, optimizer, loss_fn = training_parts(cfg)
+    clip = random_clip(args.batches[0], args.frames, args.height, args.width)
+    take_training_steps(model, optimizer, loss_fn, cfg, clip, args.amps[0])
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {"rss_growth_mib": peak - before}
 

@@ -13,7 +13,7 @@ from ppmstereo.data.base import (
     collate_stereo,
 )
 from ppmstereo.data.errors import CorruptFileError, DatasetFormatError
-from ppmstereo.data.registry import DATASETS, build_augmentor, build_dataset, register_dataset
+from ppmstereo.data.registry import DATASETS, build_augmentor, build_dataset, build_spec_dataset, register_dataset
 from ppmstereo.data.synthetic import SyntheticStereoVideo
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "SyntheticStereoVideo",
     "build_augmentor",
     "build_dataset",
+    "build_spec_dataset",
     "collate_stereo",
     "register_dataset",
 ]

@@ -20,7 +20,7 @@ import json
 import re
 import warnings
 from pathlib import Path
-from typing import Any, Dict, List, Sequence, Tuple, Union
+from typing import Any, BinaryIO, Dict, List, Sequence, Tuple, Union
 
 import cv2
 import numpy as np
@@ -84,25 +84,33 @@ def _imwrite(path: PathLike, img: np.ndarray) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
+def read_pfm_header(f: BinaryIO, path: PathLike) -> tuple[int, int, int, float]:
+    """Parse a PFM header from ``f`` (left just after it): ``(channels, width, height, scale)``.
+
+    Raises:
+        CorruptFileError: naming ``path``, for a wrong magic, size line or scale.
+    """
+    header = f.readline().rstrip()
+    if header not in (b"PF", b"Pf"):
+        raise CorruptFileError(f"not a PFM file (header {header[:8]!r}): {path}")
+    dims = f.readline()
+    match = re.match(rb"^\s*(\d+)\s+(\d+)\s*$", dims)
+    if match is None:
+        raise CorruptFileError(f"malformed PFM size line {dims[:32]!r}: {path}")
+    try:
+        scale = float(f.readline().strip())
+    except ValueError:
+        raise CorruptFileError(f"malformed PFM scale line: {path}") from None
+    if scale == 0:
+        raise CorruptFileError(f"PFM scale must be non-zero: {path}")
+    return (3 if header == b"PF" else 1), int(match.group(1)), int(match.group(2)), scale
+
+
 def read_pfm(path: PathLike) -> np.ndarray:
     """A PFM file as float32 ``(H, W)`` (``Pf``) or ``(H, W, 3)`` (``PF``), top row first."""
     path = _require(path)
     with open(path, "rb") as f:
-        header = f.readline().rstrip()
-        if header not in (b"PF", b"Pf"):
-            raise CorruptFileError(f"not a PFM file (header {header[:8]!r}): {path}")
-        channels = 3 if header == b"PF" else 1
-        dims = f.readline()
-        match = re.match(rb"^\s*(\d+)\s+(\d+)\s*$", dims)
-        if match is None:
-            raise CorruptFileError(f"malformed PFM size line {dims[:32]!r}: {path}")
-        width, height = int(match.group(1)), int(match.group(2))
-        try:
-            scale = float(f.readline().strip())
-        except ValueError:
-            raise CorruptFileError(f"malformed PFM scale line: {path}") from None
-        if scale == 0:
-            raise CorruptFileError(f"PFM scale must be non-zero: {path}")
+        channels, width, height, scale = read_pfm_header(f, path)
         dtype = "<f4" if scale < 0 else ">f4"
         count = width * height * channels
         raw = f.read(4 * count)

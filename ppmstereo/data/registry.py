@@ -136,3 +136,11 @@ def build_dataset(data_cfg: Any, split: str) -> Dataset:
         ds = DATASETS[spec.name](spec, data_cfg, augmentor)
         parts.append(ds if spec.repeat == 1 else RepeatStereo(ds, spec.repeat))
     return ConcatStereo(parts)
+
+
+def build_spec_dataset(data_cfg: Any, split: str, spec: Any) -> Dataset:
+    """One spec of ``data_cfg.<split>`` on its own, built as :func:`build_dataset` builds it
+    (``repeat`` and, for ``train``, augmentation included): for per-dataset counts and checks."""
+    from omegaconf import OmegaConf
+
+    return build_dataset(OmegaConf.merge(data_cfg, {split: [OmegaConf.to_container(spec)]}), split)

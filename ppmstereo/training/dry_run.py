@@ -14,8 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from omegaconf import OmegaConf
-
 PAPER_SECONDS = 4.5 * 86400  # 180k steps "about 4.5 days" on 8 A100s (paper §4.1)
 PAPER_STEPS, PAPER_GPUS, PAPER_BATCH, PAPER_FRAMES, PAPER_ITERS = 180_000, 8, 2, 5, 10
 PAPER_PIXELS = 320 * 512
@@ -61,12 +59,9 @@ def seconds_at_paper_pace(cfg: Any) -> float:
 
 def plan_recipe(cfg: Any, gpus: int) -> RecipePlan:
     """Build every training dataset of ``cfg`` (they must exist) and size the run on ``gpus`` GPUs."""
-    from ppmstereo.data import build_dataset
+    from ppmstereo.data import build_spec_dataset
 
-    parts = []
-    for spec in cfg.data.train:
-        single = OmegaConf.merge(cfg.data, {"train": [OmegaConf.to_container(spec)]})
-        parts.append((_describe(spec), len(build_dataset(single, "train"))))
+    parts = [(_describe(spec), len(build_spec_dataset(cfg.data, "train", spec))) for spec in cfg.data.train]
     return RecipePlan(parts=parts, gpus=gpus, global_batch=cfg.train.batch_size * gpus, steps=cfg.train.steps,
                       seconds=seconds_at_paper_pace(cfg))
 

@@ -25,6 +25,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from ppmstereo.checkpoint import load_checkpoint, load_pretrained, unwrap_model
+from ppmstereo.data.faults import ON_ERROR, TooManyBadSamples, load_or_replace
 from ppmstereo.errors import UserError
 from ppmstereo.runtime import autocast, computes_on_cpu, flush_denormals, set_tf32
 from ppmstereo.training.checkpoint import TrainState, restore_training_state, save_training_checkpoint
@@ -42,13 +43,13 @@ from ppmstereo.training.distributed import (
     wrap_ddp,
 )
 from ppmstereo.training.logging import RunLogger, visual_summary
-from ppmstereo.data.faults import TooManyBadSamples, load_or_replace
-from ppmstereo.training.signals import StopRequest, TrainingStopped
 from ppmstereo.training.optim import (
     build_grad_scaler,
     build_optimizer,
     build_scheduler,
 )
+from ppmstereo.training.signals import StopRequest, TrainingStopped
+
 
 class TrainingDiverged(UserError):
     """Too many non-finite losses in a row."""
@@ -91,8 +92,6 @@ class SeededDataset(Dataset):
     """
 
     def __init__(self, inner: Dataset, seed: int, on_error: str = "raise") -> None:
-        from ppmstereo.data.faults import ON_ERROR
-
         if on_error not in ON_ERROR:
             raise UserError(f"data.on_error must be one of {ON_ERROR}, got {on_error!r}")
         self.inner, self.seed, self.epoch, self.on_error = inner, seed, 0, on_error

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import asdict, dataclass
-from typing import Any, Iterable
+from typing import Any, Iterable, Optional
 
 import torch
 from torch import nn
@@ -114,11 +114,58 @@ def _trainable_bytes(model: nn.Module) -> int:
     return sum(p.numel() * p.element_size() for p in model.parameters() if p.requires_grad)
 
 
-def _fake_clip(batch: int, frames: int, height: int, width: int) -> tuple[torch.Tensor, ...]:
+def random_clip(batch: int, frames: int, height: int, width: int) -> tuple[torch.Tensor, ...]:
+    """``left``, ``right`` ``(B, T, 3, H, W)``, ``gt``, ``valid`` ``(B, T, 1, H, W)``, random
+    (fake under ``FakeTensorMode``)."""
     left = torch.rand(batch, frames, 3, height, width) * 255
     right = torch.rand(batch, frames, 3, height, width) * 255
     gt = torch.rand(batch, frames, 1, height, width) * 64
     return left, right, gt, torch.ones_like(gt)
+
+
+def training_parts(cfg: Any) -> tuple[nn.Module, torch.optim.Optimizer, nn.Module]:
+    """The model (train mode), AdamW and the loss, built as the training loop builds them."""
+    from ppmstereo.losses import build_loss
+    from ppmstereo.model import build_model
+    from ppmstereo.training.optim import build_optimizer
+
+    model = build_model(cfg.model).train()
+    optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
+    return model, optimizer, build_loss(cfg.loss)
+
+
+def take_training_steps(
+    model: nn.Module, optimizer: torch.optim.Optimizer, loss_fn: nn.Module, cfg: Any,
+    clip: tuple[torch.Tensor, ...], amp: str, tracker: Optional[StorageTracker] = None, steps: int = 2,
+) -> None:
+    """``steps`` training steps on CPU as the loop takes them (forward under autocast, loss,
+    backward, clipping, AdamW, ``zero_grad(set_to_none=True)``); the second holds AdamW's state.
+
+    With ``tracker`` (already entered) each phase tags the storages it creates.
+    """
+    from ppmstereo.runtime import autocast
+
+    def phase(name: str) -> None:
+        if tracker is not None:
+            tracker.phase = name
+
+    left, right, gt, valid = clip
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    for _ in range(steps):
+        phase("activations")
+        with autocast(torch.device("cpu"), amp, option="amp"):
+            out = model(left, right, iters=cfg.model.train_iters)
+        loss, _ = loss_fn(out.predictions, out.confidences, gt, valid)
+        phase("temporaries")
+        loss.backward()
+        del out, loss
+        if cfg.train.clip_grad > 0:
+            nn.utils.clip_grad_norm_(trainable, cfg.train.clip_grad)
+        phase("optimizer")  # AdamW's state and the step's own temporaries
+        optimizer.step()
+        if tracker is not None:
+            tracker.adopt(tree_flatten(list(optimizer.state.values()))[0], "optimizer")
+        optimizer.zero_grad(set_to_none=True)
 
 
 def estimate_training_step(
@@ -134,36 +181,16 @@ def estimate_training_step(
     """
     from torch._subclasses.fake_tensor import FakeTensorMode
 
-    from ppmstereo.losses import build_loss
-    from ppmstereo.model import build_model
-    from ppmstereo.runtime import autocast
-    from ppmstereo.training.optim import build_optimizer
-
     with FakeTensorMode():
-        model = build_model(cfg.model).train()
-        optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
-        loss_fn = build_loss(cfg.loss)
-        left, right, gt, valid = _fake_clip(batch, frames, height, width)
+        model, optimizer, loss_fn = training_parts(cfg)
+        clip = random_clip(batch, frames, height, width)
         tracker = StorageTracker()
         tracker.adopt([*model.parameters(), *model.buffers()], "parameters")
-        trainable = [p for p in model.parameters() if p.requires_grad]
-        for p in trainable:  # a gradient is tagged the moment it is accumulated
-            p.register_post_accumulate_grad_hook(lambda q: tracker.adopt([q.grad], "gradients"))
+        for p in model.parameters():  # a gradient is tagged the moment it is accumulated
+            if p.requires_grad:
+                p.register_post_accumulate_grad_hook(lambda q: tracker.adopt([q.grad], "gradients"))
         with tracker:
-            for _ in range(2):  # the second step holds AdamW's state
-                tracker.phase = "activations"
-                with autocast(torch.device("cpu"), amp, option="amp"):
-                    out = model(left, right, iters=cfg.model.train_iters)
-                loss, _ = loss_fn(out.predictions, out.confidences, gt, valid)
-                tracker.phase = "temporaries"
-                loss.backward()
-                del out, loss
-                if cfg.train.clip_grad > 0:
-                    nn.utils.clip_grad_norm_(trainable, cfg.train.clip_grad)
-                tracker.phase = "optimizer"  # AdamW's state and the step's own temporaries
-                optimizer.step()
-                tracker.adopt(tree_flatten(list(optimizer.state.values()))[0], "optimizer")
-                optimizer.zero_grad(set_to_none=True)
+            take_training_steps(model, optimizer, loss_fn, cfg, clip, amp, tracker)
         return tracker.estimate(_trainable_bytes(model) if ddp else 0)
 
 
@@ -184,7 +211,7 @@ def estimate_inference_window(
     height, width = InputPadder((height, width), divis_by=32).padded_shape
     with FakeTensorMode():
         model = build_model(cfg.model).eval()
-        left, right, _, _ = _fake_clip(1, frames, height, width)
+        left, right, _, _ = random_clip(1, frames, height, width)
         tracker = StorageTracker()
         tracker.adopt([*model.parameters(), *model.buffers()], "parameters")
         with tracker, torch.no_grad(), autocast(torch.device("cpu"), amp, option="amp"):
@@ -192,4 +219,7 @@ def estimate_inference_window(
         return tracker.estimate()
 
 
-__all__ = ["MemoryEstimate", "StorageTracker", "estimate_inference_window", "estimate_training_step"]
+__all__ = [
+    "MemoryEstimate", "StorageTracker", "estimate_inference_window", "estimate_training_step", "random_clip",
+    "take_training_steps", "training_parts",
+]
