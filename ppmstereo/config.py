@@ -34,6 +34,7 @@ class EncoderConfig:
     sst_depth: int = 4  # rounds of self/cross/temporal attention at 1/16
     sst_heads: int = 8
     time_embed_frames: int = 5  # learned time embedding size, interpolated to other T
+    sst_temporal: bool = True  # false: no temporal attention in the SST (ours: the temporally blind control)
 
 
 @dataclass
@@ -75,6 +76,8 @@ class UpdateConfig:
     upsample: str = "convex3d"  # convex3d (PPMStereo's mask_3d) | convex2d (DynamicStereo)
     attention_1_16: bool = True  # time + space attention on the 1/16 GRU input
     attention_heads: int = 8
+    attention_time: bool = True  # false: the 1/16 attention keeps only its spatial half (ours: blind control)
+    head_kernel_t: int = 3  # temporal kernel of the 3-D flow head; 1 = per frame (ours: blind control)
     confidence: bool = True  # confidence head u (PPMStereo); DynamicStereo has none
     conf_hidden: int = 128
     memory_input: bool = True  # GRU input [inp, F_cost, F_agg] (PPMStereo) or [inp, F_cost] (DS)
@@ -184,6 +187,7 @@ class SyntheticConfig:
     seed: int = 0
     clean: bool = False
     degraded_prob: float = 0.2  # per frame: defocus + strong noise, flagged in sample["degraded"]
+    dropout_prob: float = 0.0  # per frame t >= 1: right view pixel-shuffled (no stereo signal), sample["dropout"]
 
 
 @dataclass

@@ -308,10 +308,11 @@ def _build_update_block(upd: Any, *, corr_channels: int, hidden_dim: int, contex
     return UpdateBlock(
         motion=motion,
         gru=SeparableConvGRU3D(hidden_dim, gru_input, list(upd.gru_horizontal), upd.gru_kernel_v, upd.gru_kernel_t),
-        flow_head=FlowHead3D(hidden_dim, upd.head_hidden),
+        flow_head=FlowHead3D(hidden_dim, upd.head_hidden, upd.head_kernel_t),
         mask=ConvexMask(hidden_dim, upd.mask_hidden, factor=4, kind=upd.upsample),
         conf_head=ConfidenceHead(hidden_dim, motion.out_channels, upd.conf_hidden) if upd.confidence else None,
-        attention=UpdateAttention(gru_input, upd.attention_heads) if upd.attention_1_16 and coarsest else None,
+        attention=(UpdateAttention(gru_input, upd.attention_heads, upd.attention_time)
+                   if upd.attention_1_16 and coarsest else None),
         memory_input=upd.memory_input,
     )
 
@@ -337,7 +338,7 @@ def build_model(cfg: Any) -> PPMStereo:
     if cfg.memory.policy != "none" and not upd.memory_input:
         raise ValueError(f"model.memory.policy={cfg.memory.policy!r} needs model.update.memory_input=true")
     fnet = FeatureEncoder(enc.feature_dim, enc.stem_channels, list(enc.stage_channels), enc.norm)
-    sst = SSTBlock(fnet.out_channels, enc.sst_depth, enc.sst_heads, enc.time_embed_frames)
+    sst = SSTBlock(fnet.out_channels, enc.sst_depth, enc.sst_heads, enc.time_embed_frames, enc.sst_temporal)
     corr = Correlation1D(cfg.corr.levels, cfg.corr.radius, cfg.corr.impl, cfg.corr.pool)
     memories, blocks = [], []
     for i in range(len(SCALES)):  # separate weights per scale (the release's different_update_blocks)

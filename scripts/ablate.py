@@ -69,10 +69,13 @@ SEEDED_COLUMNS = (
     ("δt1px", "disp_temp_epe_bad_1px", "{:.2f}"),
     ("δ3px", "disp_epe_bad_3px", "{:.2f}"),
     ("δt3px", "disp_temp_epe_bad_3px", "{:.2f}"),
+    ("EPE drop.", "disp_epe_dropout_mean", "{:.3f}"),  # the dropout probe only (shown when present)
+    ("TEPE drop.", "disp_temp_epe_dropout_mean", "{:.3f}"),
 )
 #: the goal of the seeded ablation (docs/results.md): lower than the reference on these by more
-#: than twice the larger seed std
-CRITERION_KEYS = (("TEPE", "disp_temp_epe_mean"), ("EPE deg.", "disp_epe_degraded_mean"))
+#: than twice the larger seed std (the dropout keys where the data has dropout frames)
+CRITERION_KEYS = (("TEPE", "disp_temp_epe_mean"), ("EPE deg.", "disp_epe_degraded_mean"),
+                  ("EPE drop.", "disp_epe_dropout_mean"), ("TEPE drop.", "disp_temp_epe_dropout_mean"))
 
 
 def compose_config(
@@ -154,9 +157,18 @@ def run_ablation(
         "seed": int(cfg.train.seed),
         "steps": int(cfg.train.steps),
     }
+    row["alpha_grad"] = alpha_grad_consistency(checkpoint)
     if timed:
         row.update(measure_model(checkpoint, cfg, *timing_shape))
     return row
+
+
+def alpha_grad_consistency(checkpoint: Path) -> dict[str, dict[str, float]]:
+    """Per scale, the sign consistency of α's gradient over the run (ppmstereo.training.alpha_signs)."""
+    from ppmstereo.checkpoint import load_checkpoint
+    from ppmstereo.training.alpha_signs import sign_consistency
+
+    return sign_consistency(load_checkpoint(checkpoint, map_location="cpu").get("alpha_grad_signs") or {})
 
 
 def _fmt(value: Any, spec: str) -> str:
@@ -209,9 +221,13 @@ def group_seeds(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 for k in ("alpha", "share", "entropy")}
             for s in scales
         }
+        grad_scales = sorted({s for r in runs for s in r.get("alpha_grad") or {}}, key=_scale_order)
+        alpha_grad = {s: mean_std([(r.get("alpha_grad") or {}).get(s, {}).get("consistency") for r in runs])
+                      for s in grad_scales}
         timed = [r for r in runs if r.get("ms_per_frame") is not None]
         out.append({
             "config": name, "seeds": [r["seed"] for r in runs], "stats": stats, "memory": memory,
+            "alpha_grad": alpha_grad,
             "params_m": timed[0]["params_m"] if timed else None,
             "ms_per_frame": timed[0]["ms_per_frame"] if timed else None,
         })
@@ -233,21 +249,30 @@ def _pm(stat: tuple[float, float], spec: str) -> str:
 
 
 def format_seeded_table(groups: Sequence[dict[str, Any]], zero_tepe: Optional[float] = None) -> str:
-    """Markdown: mean ± std over seeds per config; α per scale (1/16, 1/8, 1/4) at the end."""
-    head = ["config", "seeds", *(c for c, _, _ in SEEDED_COLUMNS), "α (1/16, 1/8, 1/4)", "share 1/4", "ms / frame"]
+    """Markdown: mean ± std over seeds per config; α per scale (1/16, 1/8, 1/4) at the end, and the
+    sign consistency of its gradient over training (when recorded). The dropout probe's columns
+    are left out where no config has them (ordinary data)."""
+    columns = [c for c in SEEDED_COLUMNS if "dropout" not in c[1] or any(c[1] in g["stats"] for g in groups)]
+    with_grad = any(g.get("alpha_grad") for g in groups)
+    head = ["config", "seeds", *(c for c, _, _ in columns), "α (1/16, 1/8, 1/4)"]
+    head += ["α-grad sign consistency"] if with_grad else []
+    head += ["share 1/4", "ms / frame"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for g in groups:
         cells = [g["config"], str(len(g["seeds"]))]
-        cells += [_pm(g["stats"].get(key, (float("nan"), 0.0)), spec) for _, key, spec in SEEDED_COLUMNS]
+        cells += [_pm(g["stats"].get(key, (float("nan"), 0.0)), spec) for _, key, spec in columns]
         mem = g["memory"]
         cells.append(", ".join(f"{mem[s]['alpha'][0]:.3f}" for s in mem) if mem else "–")
+        if with_grad:
+            grad = g.get("alpha_grad") or {}
+            cells.append(", ".join(f"{grad[s][0]:.2f}" for s in grad) if grad else "–")
         quarter = mem.get("1/4", {}).get("share")
         cells.append(_pm(quarter, "{:.3f}") if quarter else "–")
         cells.append(_fmt(g.get("ms_per_frame"), "{:.0f}"))
         lines.append("| " + " | ".join(cells) + " |")
     if zero_tepe is not None:
-        cells = ["zero prediction", "–"] + ["–"] * len(SEEDED_COLUMNS) + ["–", "–", "–"]
-        cells[2 + [c for c, _, _ in SEEDED_COLUMNS].index("TEPE")] = _fmt(zero_tepe, "{:.3f}")
+        cells = ["zero prediction"] + ["–"] * (len(head) - 1)
+        cells[2 + [c for c, _, _ in columns].index("TEPE")] = _fmt(zero_tepe, "{:.3f}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -262,7 +287,9 @@ def criterion(groups: Sequence[dict[str, Any]], reference: str) -> list[dict[str
         if g is ref:
             continue
         for label, key in CRITERION_KEYS:
-            (m_ref, s_ref), (m, s) = ref["stats"].get(key, (math.nan, 0.0)), g["stats"].get(key, (math.nan, 0.0))
+            if key not in ref["stats"] or key not in g["stats"]:
+                continue
+            (m_ref, s_ref), (m, s) = ref["stats"][key], g["stats"][key]
             gain, bar = m_ref - m, 2.0 * max(s_ref, s)
             out.append({"config": g["config"], "reference": reference, "metric": label, "gain": gain,
                         "twice_max_std": bar, "passes": bool(gain > bar)})
@@ -314,6 +341,8 @@ def paired_differences(rows: Sequence[dict[str, Any]], reference: str) -> list[d
         for label, key in CRITERION_KEYS:
             pairs = [(ref[s].get(key), seeds[s].get(key)) for s in common]
             diffs = [a - b for a, b in pairs if a is not None and b is not None]
+            if not diffs:  # a metric this data does not have (e.g. dropout keys on ordinary data)
+                continue
             mean, low, high = paired_t_interval(diffs)
             out.append({"config": name, "reference": reference, "metric": label, "differences": diffs,
                         "mean": mean, "low": low, "high": high,

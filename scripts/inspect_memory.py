@@ -14,9 +14,12 @@ instead of a checkpoint (``--seed``), e.g. to measure the attention entropy at i
 Writes ``<out>/memory_<clip>.png``: one heat map per scale (rows) and iteration (columns); in each,
 x = query frame t, y = memory frame m, colour = the attention mass query t gave frame m
 (probed exactly on ``--queries`` positions), dark grey = not picked. Frames flagged ``degraded``
-are marked red on both axes. ``<out>/memory_<clip>.json`` holds the same numbers and the per-scale
-summary (alpha, entropy / log #keys, read-out share, self mass, pick distance), which is also
-printed. Drawn with OpenCV and numpy.
+or ``dropout`` (the probe's frames without stereo signal) are marked red on both axes.
+``<out>/memory_<clip>.json`` holds the same numbers and the per-scale summary (alpha, entropy /
+log #keys, read-out share, self mass, pick distance), which is also printed. On data with dropout
+frames it adds, per scale and averaged over ``--clips``, how the memory treats them
+(:func:`flagged_picks`: how often the other frames pick them against chance, the attention mass
+they get, and their confidence u against the clean frames'). Drawn with OpenCV and numpy.
 """
 
 from __future__ import annotations
@@ -101,8 +104,37 @@ def mass_matrix(picked: np.ndarray, mass: np.ndarray, frames: int) -> np.ndarray
     return mat
 
 
+def flagged_picks(record: dict, flags: np.ndarray) -> dict[str, float]:
+    """How one scale's read-outs (a :func:`stats_record`) treat the flagged frames ``flags`` (T,).
+
+    Over every read-out and every unflagged query frame t, its own frame excluded:
+    ``pick_rate`` = the fraction of its filled slots that hold a flagged frame; ``chance`` = the
+    fraction of flagged frames among the frames other than t (what picking at random gives);
+    ``mass`` = the attention mass it gives flagged frames. ``u_flagged`` / ``u_clean``: mean
+    confidence u of flagged / unflagged frames (when recorded). Empty without flagged frames.
+    """
+    flags = np.asarray(flags, bool)
+    frames = len(flags)
+    if not flags.any() or flags.all():
+        return {}
+    picks, hits, chance, mass = 0, 0, [], []
+    for picked, weights in zip(record["picked"], record["mass"]):
+        picked, weights = np.asarray(picked), np.asarray(weights)
+        for t in np.flatnonzero(~flags):
+            slots = (picked[t] >= 0) & (picked[t] != t)
+            flagged = slots & flags[np.clip(picked[t], 0, frames - 1)]
+            picks, hits = picks + int(slots.sum()), hits + int(flagged.sum())
+            chance.append(flags.sum() / (frames - 1))
+            mass.append(float(weights[t][flagged].sum()))
+    out = {"pick_rate": hits / max(picks, 1), "chance": float(np.mean(chance)), "mass": float(np.mean(mass))}
+    if "confidence" in record:
+        u = np.asarray(record["confidence"])  # (read-outs, T)
+        out.update(u_flagged=float(u[:, flags].mean()), u_clean=float(u[:, ~flags].mean()))
+    return out
+
+
 def draw_matrix(mat: np.ndarray, vmax: float, degraded: np.ndarray) -> np.ndarray:
-    """BGR image of one (T, T) mass matrix, degraded frames marked on both axes."""
+    """BGR image of one (T, T) mass matrix, flagged frames (degraded, dropout) marked on both axes."""
     from ppmstereo.training.logging import colorize
 
     frames = mat.shape[0]
@@ -143,7 +175,7 @@ def render(records: dict[str, dict], degraded: np.ndarray, title: str) -> np.nda
             cv2.putText(fig, label, (x, y + LABEL_H - 5), font, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
         y += tile + LABEL_H + GAP
     legend = (f"x: query frame t, y: memory frame m; colour: attention mass 0..{vmax:.2f}; "
-              f"grey: not picked; red ticks: degraded frames")
+              f"grey: not picked; red ticks: degraded or dropout frames")
     cv2.putText(fig, legend, (6, height - 10), font, 0.36, (0, 0, 0), 1, cv2.LINE_AA)
     return fig
 
@@ -158,12 +190,16 @@ def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
     dataset = build_dataset(cfg.data, args.split)
     frames = args.frames or cfg.eval.kernel_size
     iters = args.iters or cfg.eval.iters
-    summaries, first = [], None
+    summaries, dropout, first = [], [], None
     for index in args.clips:
         sample = dataset[index]
         sample = {k: (v[:frames] if isinstance(v, torch.Tensor) else v) for k, v in sample.items()}
         states = run_clip(model, sample, iters, args.queries, args.train_mode)
         summaries.append(summarize_states(states, SCALE_NAMES))
+        if "dropout" in sample:
+            flags = np.asarray(sample["dropout"], bool)
+            dropout.append({name: flagged_picks(stats_record(s.stats), flags)
+                            for name, s in zip(SCALE_NAMES, states) if s.stats})
         if first is None:
             first = (index, sample, states)
     index, sample, states = first
@@ -179,16 +215,21 @@ def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
         out_dir = Path(cfg.run.dir) / "inspect"
     out_dir.mkdir(parents=True, exist_ok=True)
     name = (sample.get("meta") or {}).get("sequence", f"clip_{index}")
-    degraded = np.asarray(sample.get("degraded", torch.zeros(sample["left"].shape[0], dtype=torch.bool)), bool)
+    none = torch.zeros(sample["left"].shape[0], dtype=torch.bool)
+    degraded = np.asarray(sample.get("degraded", none), bool)
+    dropped = np.asarray(sample.get("dropout", none), bool)
     report = {
         "source": source, "sequence": name, "split": args.split, "clips": list(args.clips),
         "frames": int(sample["left"].shape[0]), "iters": iters, "queries": args.queries,
-        "policy": cfg.model.memory.policy, "degraded": degraded.tolist(), "summary": summary, "scales": records,
+        "policy": cfg.model.memory.policy, "degraded": degraded.tolist(), "dropout": dropped.tolist(),
+        "summary": summary, "scales": records,
     }
+    if dropout:
+        report["dropout_picks"] = mean_summaries(dropout)
     (out_dir / f"memory_{name}.json").write_text(json.dumps(report, indent=1) + "\n")
     if records:
         title = f"{source} | {name} | {cfg.model.memory.policy}, K={cfg.model.memory.k}, N={iters}"
-        cv2.imwrite(str(out_dir / f"memory_{name}.png"), render(records, degraded, title))
+        cv2.imwrite(str(out_dir / f"memory_{name}.png"), render(records, degraded | dropped, title))
         print(f"wrote {out_dir / f'memory_{name}.png'} and {out_dir / f'memory_{name}.json'}")
     else:
         print(f"policy {cfg.model.memory.policy!r} has no read-out; wrote {out_dir / f'memory_{name}.json'}")
@@ -196,6 +237,11 @@ def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
     print(f"{'scale':6} " + " ".join(f"{k:>13}" for k in keys) + f"   ({len(args.clips)} clip(s))")
     for scale, values in summary.items():
         print(f"{scale:6} " + " ".join(f"{values.get(k, float('nan')):13.5g}" for k in keys))
+    if report.get("dropout_picks"):
+        keys = ("pick_rate", "chance", "mass", "u_flagged", "u_clean")
+        print(f"dropout frames, as the other frames read them:\n{'scale':6} " + " ".join(f"{k:>10}" for k in keys))
+        for scale, values in report["dropout_picks"].items():
+            print(f"{scale:6} " + " ".join(f"{values.get(k, float('nan')):10.4f}" for k in keys))
     return report
 
 

@@ -111,3 +111,21 @@ def test_paired_differences_pair_by_seed(ablate, tmp_path):
     assert paired["EPE deg."]["mean"] == pytest.approx(0.5)  # constant 0.5: sd 0, the interval is that point
     table = ablate.write_report(rows, tmp_path, seeded=True, reference="buffer_none", steps=1, seeds=3)
     assert "95 % Student-t interval" in table and "excludes 0: no" in table
+
+
+def test_dropout_columns_and_alpha_gradient_appear_with_the_probe(ablate):
+    rows = []
+    for config, drop in (("buffer_none", 4.0), ("buffer_ppm", 3.0)):
+        for s in range(3):
+            row = _row(config, s, 2.0, 1.0, 3.0)
+            row["metrics"]["disp_epe_dropout_mean"] = drop + 0.1 * s
+            row["alpha_grad"] = {"1/4": {"consistency": 0.5 + 0.1 * s}} if config == "buffer_ppm" else {}
+            rows.append(row)
+    groups = ablate.group_seeds(rows)
+    table = ablate.format_seeded_table(groups).splitlines()
+    assert "| EPE drop. |" in table[0] and "TEPE drop." not in table[0]  # only the keys present
+    assert "α-grad sign consistency" in table[0] and "| 0.60 |" in table[3]
+    paired = {c["metric"]: c for c in ablate.paired_differences(rows, "buffer_none")}
+    assert paired["EPE drop."]["mean"] == pytest.approx(1.0) and "TEPE drop." not in paired
+    plain = ablate.format_seeded_table(ablate.group_seeds([_row("buffer_none", 0, 1.0, 1.0, 1.0)]))
+    assert "drop." not in plain and "α-grad" not in plain

@@ -34,6 +34,30 @@ def test_mass_matrix_places_mass_at_picked_frames(inspect):
     assert tuple(img[3 + 1, 3 + cell + 1]) == inspect.NOT_PICKED  # (m=0, t=1) not picked
 
 
+def test_flagged_picks_by_hand(inspect):
+    # 4 frames, frame 2 dropped; one read-out, K = 2
+    record = {
+        "picked": [[[0, 2], [1, 2], [2, 1], [3, -1]]],
+        "mass": [[[0.6, 0.4], [0.5, 0.5], [0.9, 0.1], [1.0, 0.0]]],
+        "confidence": [[0.8, 0.7, 0.1, 0.6]],
+    }
+    out = inspect.flagged_picks(record, np.array([False, False, True, False]))
+    # clean queries 0, 1, 3 read 1 + 1 + 0 slots other than their own: 2 of them hold frame 2
+    assert out["pick_rate"] == 1.0 and out["chance"] == pytest.approx(1 / 3)
+    assert out["mass"] == pytest.approx((0.4 + 0.5 + 0.0) / 3)
+    assert out["u_flagged"] == pytest.approx(0.1) and out["u_clean"] == pytest.approx(0.7)
+    assert inspect.flagged_picks(record, np.zeros(4, bool)) == {}
+
+
+def test_dropout_probe_report(inspect, tmp_path):
+    report = inspect.main(["--init", str(ROOT / "configs" / "train" / "synthetic.yaml"), "--set", *SMALL,
+                           "data.synthetic.dropout_prob=1.0", "--frames", "4", "--iters", "2", "--out", str(tmp_path)])
+    assert report["dropout"] == [False, True, False, True]
+    quarter = report["dropout_picks"]["1/4"]
+    assert 0.0 <= quarter["pick_rate"] <= 1.0 and quarter["chance"] == pytest.approx(2 / 3)  # queries 0 and 2: 2 of their 3 others
+    assert 0.0 < quarter["u_flagged"] < 1.0 and len(report["scales"]["1/4"]["confidence"][0]) == 4
+
+
 def test_init_model_writes_png_and_json(inspect, tmp_path, capsys):
     report = inspect.main(["--init", str(ROOT / "configs" / "train" / "synthetic.yaml"), "--set", *SMALL,
                            "model.memory.k=2", "--frames", "4", "--iters", "2", "--clips", "0", "1",

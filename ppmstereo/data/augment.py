@@ -34,6 +34,8 @@ from typing import Any, Dict, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
+from ppmstereo.data.base import FRAME_FLAGS
+
 Arrays = Dict[str, np.ndarray]
 _LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 YJITTER_PX = 2
@@ -113,10 +115,9 @@ class StereoVideoAugmentor:
             self._color_jitter(out, rng)
             self._erase(out, rng)
         if self.spatial:
-            flags = out.get("degraded")
+            flags = {key: out[key] for key in FRAME_FLAGS if key in out}
             out = self._spatial(out, rng)
-            if flags is not None:  # per-frame, not per-pixel: unchanged by the crop
-                out["degraded"] = flags
+            out.update(flags)  # per-frame, not per-pixel: unchanged by the crop
         return out
 
     # -- photometric ----------------------------------------------------------------------------

@@ -6,8 +6,9 @@ Every dataset yields a *sample*: a dict of torch tensors
 - ``disparity``: ``(T, 1, H, W)`` float32, positive pixels of the left view, NaN-free, 0 where invalid;
 - ``valid``: ``(T, 1, H, W)`` bool;
 - ``occlusion`` (synthetic only): ``(T, 1, H, W)`` bool, left pixels not visible in the right view;
-- ``degraded`` (synthetic only): ``(T,)`` bool, frames degraded on purpose (defocus + strong noise),
-  so that metrics can be reported on them alone;
+- ``degraded``, ``dropout`` (synthetic only, :data:`FRAME_FLAGS`): ``(T,)`` bool per-frame flags:
+  frames degraded on purpose (defocus + strong noise) and frames whose right view carries no
+  stereo signal (the dropout probe), so that metrics can be reported on them alone;
 - ``meta``: ``{"dataset": str, "sequence": str, "frames": list[int]}`` (source frame indices).
 
 Datasets without ground truth (South Kensington) omit ``disparity`` and ``valid``.
@@ -32,6 +33,9 @@ from ppmstereo.data.errors import DatasetFormatError
 
 #: Ground truth at or above this disparity is invalid (DynamicStereo's dense-GT rule).
 MAX_DISPARITY = 512.0
+
+#: Optional per-frame ``(T,)`` bool flags a sample may carry (metrics are reported on each subset).
+FRAME_FLAGS = ("degraded", "dropout")
 
 #: An augmentation: ``(arrays, rng) -> arrays`` on the numpy clip dict (see ``ClipArrays``).
 Augmentor = Callable[[Dict[str, np.ndarray], np.random.Generator], Dict[str, np.ndarray]]
@@ -88,7 +92,7 @@ def arrays_to_sample(arrays: Dict[str, np.ndarray], meta: Dict[str, Any]) -> Dic
 
     Args:
         arrays: ``left``/``right`` ``(T, H, W, 3)``; optional ``disparity`` ``(T, H, W)`` float,
-            ``valid`` ``(T, H, W)`` bool, ``occlusion`` ``(T, H, W)`` bool, ``degraded`` ``(T,)`` bool.
+            ``valid`` ``(T, H, W)`` bool, ``occlusion`` ``(T, H, W)`` bool, :data:`FRAME_FLAGS` ``(T,)`` bool.
         meta: goes to ``sample["meta"]`` unchanged.
 
     Valid is tightened to finite, ``0 < d < 512`` and disparity is zeroed wherever it is invalid,
@@ -117,11 +121,13 @@ def arrays_to_sample(arrays: Dict[str, np.ndarray], meta: Dict[str, Any]) -> Dic
         out["valid"] = torch.from_numpy(valid[:, None])
     if "occlusion" in arrays:
         out["occlusion"] = torch.from_numpy(np.asarray(arrays["occlusion"], dtype=bool)[:, None].copy())
-    if "degraded" in arrays:
-        flags = np.asarray(arrays["degraded"], dtype=bool)
+    for key in FRAME_FLAGS:
+        if key not in arrays:
+            continue
+        flags = np.asarray(arrays[key], dtype=bool)
         if flags.shape != out["left"].shape[:1]:
-            raise ValueError(f"degraded must be ({out['left'].shape[0]},) per-frame flags, got {flags.shape}")
-        out["degraded"] = torch.from_numpy(flags.copy())
+            raise ValueError(f"{key} must be ({out['left'].shape[0]},) per-frame flags, got {flags.shape}")
+        out[key] = torch.from_numpy(flags.copy())
     out["meta"] = meta
     return out
 
@@ -135,7 +141,8 @@ class StereoVideoBatch:
         disparity: ``(B, T, 1, H, W)`` float32, positive pixels, 0 where invalid; ``None`` without GT.
         valid: ``(B, T, 1, H, W)`` bool; ``None`` without GT.
         occlusion: ``(B, T, 1, H, W)`` bool, or ``None`` unless every sample carries one.
-        degraded: ``(B, T)`` bool per-frame flags, or ``None`` unless every sample carries them.
+        degraded, dropout: ``(B, T)`` bool per-frame flags (:data:`FRAME_FLAGS`), each ``None``
+            unless every sample carries it.
         meta: one ``meta`` dict per clip.
     """
 
@@ -145,9 +152,10 @@ class StereoVideoBatch:
     valid: Optional[torch.Tensor] = None
     occlusion: Optional[torch.Tensor] = None
     degraded: Optional[torch.Tensor] = None
+    dropout: Optional[torch.Tensor] = None
     meta: List[Dict[str, Any]] = field(default_factory=list)
 
-    _TENSORS = ("left", "right", "disparity", "valid", "occlusion", "degraded")
+    _TENSORS = ("left", "right", "disparity", "valid", "occlusion") + FRAME_FLAGS
 
     def _map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> "StereoVideoBatch":
         kw = {k: (None if getattr(self, k) is None else fn(getattr(self, k))) for k in self._TENSORS}
@@ -199,8 +207,9 @@ def collate_stereo(samples: Sequence[Dict[str, Any]]) -> StereoVideoBatch:
     # occlusion is an optional extra (synthetic): kept only when every sample has it.
     if all("occlusion" in s for s in samples):
         kw["occlusion"] = torch.stack([s["occlusion"] for s in samples])
-    if all("degraded" in s for s in samples):  # per-frame flags (synthetic), likewise optional
-        kw["degraded"] = torch.stack([s["degraded"] for s in samples])
+    for key in FRAME_FLAGS:  # per-frame flags (synthetic), likewise optional
+        if all(key in s for s in samples):
+            kw[key] = torch.stack([s[key] for s in samples])
     return StereoVideoBatch(meta=[s.get("meta", {}) for s in samples], **kw)
 
 

@@ -52,6 +52,7 @@ def _synthetic(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Data
     return SyntheticStereoVideo(
         spec.split, counts[spec.split], frames, syn.height, syn.width, seed=syn.seed,
         clean=syn.clean, augmentor=augmentor, aug_seed=data_cfg.augment.seed, degraded_prob=syn.degraded_prob,
+        dropout_prob=syn.dropout_prob,
     )
 
 

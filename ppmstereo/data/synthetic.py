@@ -17,6 +17,13 @@ Scene model (all rendering is inverse mapping with ``cv2.remap``, so it is fast 
   exposure mismatch, and degraded frames (defocus + strong noise, one frame in five by default;
   flagged per frame in the sample's ``degraded``). They make single frames ambiguous but the scene stays the same across
   frames, so they are recoverable over time.
+- **Stereo dropout** (the memory probe, ``dropout_prob > 0``; off by default): a dropped frame's
+  right view is replaced by a random permutation of its own pixels, so it keeps its colours but
+  carries no stereo signal at all; the left view and the ground truth are kept, and the frame is
+  flagged in ``dropout``. Its disparity can only come from the other frames. Frame 0 is never
+  dropped and two drops never follow each other, so every dropped frame has a clean previous
+  frame (the causal memory's source). Drops are drawn from a stream of their own:
+  ``dropout_prob = 0`` renders exactly the clips of the default.
 
 Disparity ranges scale with the width: at ``W = 128`` the background spans about 2-11 px and
 objects about 8-30 px. Geometry and photometric nuisances draw from separate streams, so
@@ -36,6 +43,23 @@ from ppmstereo.data.base import Augmentor, Clip, StereoVideoDataset
 
 SPLITS = {"train": 0, "val": 1, "test": 2}
 DEGRADED_FRAME_PROB = 0.2  # per frame: defocus + strong noise (see _add_photometric_nuisances)
+
+
+def draw_dropout(rng: np.random.Generator, frames: int, prob: float) -> np.ndarray:
+    """``(frames,)`` bool: each frame ``t >= 1`` dropped with probability ``prob``, unless frame
+    ``t - 1`` was (drops never run consecutively; frame 0 is never dropped)."""
+    draws = rng.random(frames) < prob
+    flags = np.zeros(frames, bool)
+    for t in range(1, frames):
+        flags[t] = draws[t] and not flags[t - 1]
+    return flags
+
+
+def shuffle_pixels(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``(H, W, 3)`` -> the same pixels in a random spatial order (colour histogram kept, no structure)."""
+    h, w, c = image.shape
+    flat = image.reshape(h * w, c)
+    return flat[rng.permutation(h * w)].reshape(h, w, c)
 
 
 def _octave_noise(
@@ -97,10 +121,13 @@ class SyntheticStereoVideo(StereoVideoDataset):
         augmentor: optional training augmentation (see :mod:`ppmstereo.data.augment`).
         aug_seed: seed of the augmentation draws.
         degraded_prob: probability that a frame is degraded (defocus + strong noise).
+        dropout_prob: probability that a frame ``t >= 1`` loses its stereo signal (right view
+            pixel-shuffled), never two in a row (:func:`draw_dropout`).
 
     Sample: ``left``/``right`` ``(T, 3, H, W)``, ``disparity``/``valid``/``occlusion``
     ``(T, 1, H, W)``; valid is all True (the GT is exact everywhere, occluded pixels included);
-    ``degraded`` ``(T,)`` bool, the degraded frames (all False with ``clean``).
+    ``degraded`` ``(T,)`` bool, the degraded frames (all False with ``clean``); ``dropout``
+    ``(T,)`` bool, the frames without stereo signal (only when ``dropout_prob > 0``).
     """
 
     dataset_name = "synthetic"
@@ -117,11 +144,13 @@ class SyntheticStereoVideo(StereoVideoDataset):
         augmentor: Optional[Augmentor] = None,
         aug_seed: int = 0,
         degraded_prob: float = DEGRADED_FRAME_PROB,
+        dropout_prob: float = 0.0,
     ) -> None:
         super().__init__(augmentor=augmentor, seed=aug_seed)
-        if not 0.0 <= degraded_prob <= 1.0:
-            raise ValueError(f"degraded_prob must be in [0, 1], got {degraded_prob}")
-        self.degraded_prob = float(degraded_prob)
+        for name, prob in (("degraded_prob", degraded_prob), ("dropout_prob", dropout_prob)):
+            if not 0.0 <= prob <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {prob}")
+        self.degraded_prob, self.dropout_prob = float(degraded_prob), float(dropout_prob)
         if split not in SPLITS:
             raise ValueError(f"synthetic split must be one of {sorted(SPLITS)}, got {split!r}")
         if num_sequences < 1 or num_frames < 1 or height < 16 or width < 16:
@@ -141,10 +170,12 @@ class SyntheticStereoVideo(StereoVideoDataset):
         self._xs, self._ys = xs, ys
 
     # -- scene sampling -------------------------------------------------------------------------
-    def _rngs(self, index: int) -> Tuple[np.random.Generator, np.random.Generator]:
+    def _rngs(self, index: int) -> Tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+        """Geometry, photometric nuisances and stereo dropout: three independent streams (a
+        ``SeedSequence``'s first children do not depend on how many are spawned, so adding the
+        third left the first two, and every clip of the default, unchanged)."""
         ss = np.random.SeedSequence([self.scene_seed, SPLITS[self.split], int(index)])
-        geo, nuisance = ss.spawn(2)
-        return np.random.default_rng(geo), np.random.default_rng(nuisance)
+        return tuple(np.random.default_rng(child) for child in ss.spawn(3))  # type: ignore[return-value]
 
     def _sample_layers(self, rng: np.random.Generator) -> List[_Layer]:
         h, w, t = self.height, self.width, np.arange(self.num_frames, dtype=np.float64)
@@ -232,10 +263,11 @@ class SyntheticStereoVideo(StereoVideoDataset):
 
     def render(self, index: int) -> Dict[str, np.ndarray]:
         """Clip ``index`` as numpy: ``left``/``right`` ``(T, H, W, 3)`` float32, ``disparity``,
-        ``valid``, ``occlusion`` ``(T, H, W)``, ``degraded`` ``(T,)`` bool."""
+        ``valid``, ``occlusion`` ``(T, H, W)``, ``degraded`` ``(T,)`` bool (and ``dropout`` ``(T,)``
+        bool when ``dropout_prob > 0``)."""
         if not 0 <= index < len(self):
             raise IndexError(f"synthetic index {index} out of range [0, {len(self)})")
-        geo, nui = self._rngs(index)
+        geo, nui, drop_rng = self._rngs(index)
         layers = self._sample_layers(geo)
         if not self.clean:
             self._add_flat_patches(layers, nui)
@@ -275,8 +307,14 @@ class SyntheticStereoVideo(StereoVideoDataset):
         degraded = np.zeros(T, bool)
         if not self.clean:
             degraded = self._add_photometric_nuisances(left, right, nui)
-        return {"left": left, "right": right, "disparity": disp, "valid": np.ones_like(occ), "occlusion": occ,
-                "degraded": degraded}
+        out = {"left": left, "right": right, "disparity": disp, "valid": np.ones_like(occ), "occlusion": occ,
+               "degraded": degraded}
+        if self.dropout_prob > 0:
+            dropout = draw_dropout(drop_rng, T, self.dropout_prob)
+            for t in np.flatnonzero(dropout):
+                right[t] = shuffle_pixels(right[t], drop_rng)
+            out["dropout"] = dropout
+        return out
 
     def _add_photometric_nuisances(self, left: np.ndarray, right: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Flicker, per-view exposure mismatch, sensor noise and degraded frames, in place.

@@ -28,16 +28,19 @@ class SSTBlock(nn.Module):
         depth: rounds of self-, cross- and temporal attention.
         heads: attention heads.
         time_embed_frames: size T0 of the learned time embedding (training clip length).
+        temporal: False skips the temporal attention (ours: the temporally blind control; the
+            time embedding stays, it is added per frame and mixes nothing across frames).
     """
 
-    def __init__(self, dim: int, depth: int = 4, heads: int = 8, time_embed_frames: int = 5) -> None:
+    def __init__(self, dim: int, depth: int = 4, heads: int = 8, time_embed_frames: int = 5,
+                 temporal: bool = True) -> None:
         super().__init__()
         self.dim = dim
         self.out_channels = dim
         self.time_embed = nn.Parameter(torch.zeros(1, time_embed_frames, dim))
         self.self_attn = nn.ModuleList([LinearAttentionLayer(dim, heads) for _ in range(depth)])
         self.cross_attn = nn.ModuleList([LinearAttentionLayer(dim, heads) for _ in range(depth)])
-        self.time_attn = nn.ModuleList([TemporalAttentionLayer(dim, heads) for _ in range(depth)])
+        self.time_attn = nn.ModuleList([TemporalAttentionLayer(dim, heads) for _ in range(depth if temporal else 0)])
 
     def forward(self, left: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
         """left, right: (B, T, C, h, w) -> same shapes."""
@@ -52,14 +55,15 @@ class SSTBlock(nn.Module):
         # Tokens (2, B, T, h*w, C): both views in one tensor so the layers run batched.
         x = torch.stack([left, right]) + pe + time
         x = x.flatten(4).transpose(3, 4)
-        for self_attn, cross_attn, time_attn in zip(self.self_attn, self.cross_attn, self.time_attn):
+        for i, (self_attn, cross_attn) in enumerate(zip(self.self_attn, self.cross_attn)):
             x = self_attn(x.reshape(2 * b * t, h * w, c), x.reshape(2 * b * t, h * w, c))
             x = x.view(2, b * t, h * w, c)
             xl = cross_attn(x[0], x[1])  # LoFTR order: left attends to right, then right to new left
             xr = cross_attn(x[1], xl)
             x = torch.stack([xl, xr]).view(2, b, t, h * w, c)
-            x = x.permute(0, 1, 3, 2, 4).reshape(2 * b * h * w, t, c)  # per-pixel sequences over T
-            x = time_attn(x).view(2, b, h * w, t, c).permute(0, 1, 3, 2, 4)
+            if len(self.time_attn):
+                x = x.permute(0, 1, 3, 2, 4).reshape(2 * b * h * w, t, c)  # per-pixel sequences over T
+                x = self.time_attn[i](x).view(2, b, h * w, t, c).permute(0, 1, 3, 2, 4)
         x = x.transpose(3, 4).reshape(2, b, t, c, h, w)
         return x[0], x[1]
 

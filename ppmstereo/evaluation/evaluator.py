@@ -26,6 +26,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from ppmstereo.data.base import FRAME_FLAGS
 from ppmstereo.errors import UserError
 from ppmstereo.runtime import computes_on_cpu, newest_checkpoint, resolve_device
 from ppmstereo.evaluation.inference import (
@@ -37,6 +38,8 @@ from ppmstereo.evaluation.inference import (
 )
 from ppmstereo.evaluation.metrics import (
     DEGRADED_EPE_PREFIX,
+    DROPOUT_EPE_PREFIX,
+    DROPOUT_TEPE_PREFIX,
     EPE_PREFIX,
     TEPE_ABS_PREFIX,
     TEPE_MODES,
@@ -44,7 +47,9 @@ from ppmstereo.evaluation.metrics import (
     aggregate,
     bad_key,
     frame_subset_metrics,
+    previous_frame_oracle,
     sequence_metrics,
+    transition_subset_metrics,
     zero_prediction_metrics,
 )
 from ppmstereo.evaluation.sgbm import SGBMBaseline
@@ -168,14 +173,23 @@ class SequenceResult:
     frames: int
     metrics: dict[str, float] = field(default_factory=dict)
     zero_metrics: dict[str, float] = field(default_factory=dict)
-    degraded_frames: int = 0  # frames flagged ``degraded`` (synthetic)
-    degraded_metrics: dict[str, float] = field(default_factory=dict)  # EPE on those frames
+    flag_frames: dict[str, int] = field(default_factory=dict)  # per flag (FRAME_FLAGS): frames flagged
+    flag_metrics: dict[str, dict[str, float]] = field(default_factory=dict)  # per flag: metrics on them
+    oracle_metrics: dict[str, float] = field(default_factory=dict)  # dropout keys of the neighbour oracle
     memory: dict[str, dict[str, float]] = field(default_factory=dict)  # read-out diagnostics
 
+    @property
+    def subset_metrics(self) -> dict[str, float]:
+        """Every flag's metrics in one dict (their keys are distinct)."""
+        return {k: v for metrics in self.flag_metrics.values() for k, v in metrics.items()}
+
     def to_json(self) -> dict[str, Any]:
-        out = {"name": self.name, "frames": self.frames, "metrics": {**self.metrics, **self.degraded_metrics}}
-        if self.degraded_frames:
-            out["degraded_frames"] = self.degraded_frames
+        out = {"name": self.name, "frames": self.frames, "metrics": {**self.metrics, **self.subset_metrics}}
+        for flag, count in self.flag_frames.items():
+            if count:
+                out[f"{flag}_frames"] = count
+        if self.oracle_metrics:
+            out["oracle_metrics"] = self.oracle_metrics
         if self.memory:
             out["memory"] = self.memory
         return out
@@ -264,10 +278,7 @@ def _score_all(
             gt, valid = sample["disparity"].float().cpu(), sample["valid"].cpu()
             result.metrics = sequence_metrics(pred, gt, valid, tepe=tepe)
             result.zero_metrics = zero_prediction_metrics(gt, valid, tepe=tepe)
-            if "degraded" in sample:
-                flags = torch.as_tensor(sample["degraded"]).bool()
-                result.degraded_frames = int(flags.sum())
-                result.degraded_metrics = frame_subset_metrics(pred, gt, valid, flags)
+            _score_flags(result, sample, pred, gt, valid)
             bar.set_postfix(epe=f"{result.metrics['disp_epe_mean']:.3f}")
         if hasattr(predictor, "pop_memory"):
             result.memory = predictor.pop_memory()
@@ -276,6 +287,27 @@ def _score_all(
             np.save(prediction_dir / f"{_safe_name(name)}.npy", pred[:, 0].numpy().astype(np.float16))
         results.append(result)
     return results
+
+
+def _score_flags(result: SequenceResult, sample: dict, pred: torch.Tensor, gt: torch.Tensor,
+                 valid: torch.Tensor) -> None:
+    """Metrics on the flagged frames: degraded-frame EPE; dropout-frame EPE and TEPE (the pairs
+    that contain one), and the same for the oracle that copies the previous clean frame's GT."""
+    if "degraded" in sample:
+        flags = torch.as_tensor(sample["degraded"]).bool()
+        result.flag_frames["degraded"] = int(flags.sum())
+        result.flag_metrics["degraded"] = frame_subset_metrics(pred, gt, valid, flags)
+    if "dropout" in sample:
+        flags = torch.as_tensor(sample["dropout"]).bool()
+        result.flag_frames["dropout"] = int(flags.sum())
+
+        def scores(p: torch.Tensor, m: torch.Tensor) -> dict[str, float]:
+            return {**frame_subset_metrics(p, gt, m, flags, DROPOUT_EPE_PREFIX),
+                    **transition_subset_metrics(p, gt, m, flags, DROPOUT_TEPE_PREFIX)}
+
+        result.flag_metrics["dropout"] = scores(pred, valid)
+        if bool(flags.any()):
+            result.oracle_metrics = scores(*previous_frame_oracle(gt, valid, flags))
 
 
 def _load(dataset: Any, index: int) -> dict:
@@ -297,8 +329,10 @@ def _safe_name(name: str) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def paper_columns(dataset_names: Sequence[str], tepe: str = "signed") -> list[tuple[str, str]]:
+def paper_columns(dataset_names: Sequence[str], tepe: str = "signed", dropout: bool = False) -> list[tuple[str, str]]:
     """``(label, key)`` columns: EPE always, then the paper's (docs/protocol.md).
+
+    ``dropout``: add the dropout probe's EPE and TEPE on its frames without stereo signal.
 
     Sintel shows δ3px, Dynamic Replica δ1px, anything else (synthetic, mixtures) both; then
     TEPE, δt1px, δt3px (the magnitude-only variant for ``tepe="abs"``, both for ``"both"``).
@@ -307,6 +341,8 @@ def paper_columns(dataset_names: Sequence[str], tepe: str = "signed") -> list[tu
     cols = [("EPE", f"{EPE_PREFIX}_mean")]
     if "synthetic" in names:  # the synthetic frames degraded on purpose (defocus + noise)
         cols.append(("EPE deg.", f"{DEGRADED_EPE_PREFIX}_mean"))
+    if dropout:  # the probe's frames without stereo signal
+        cols += [("EPE drop.", f"{DROPOUT_EPE_PREFIX}_mean"), ("TEPE drop.", f"{DROPOUT_TEPE_PREFIX}_mean")]
     if names != {"sintel"}:
         cols.append(("δ1px", bad_key(EPE_PREFIX, 1.0)))
     if names != {"dynamic_replica"}:
@@ -419,7 +455,8 @@ def _run_evaluation(cfg: DictConfig, dataset: Any) -> dict[str, Any]:
         desc=f"eval {ev.method}",
         abs_disparity=ev.abs_disparity and ev.method == "model",
     )
-    columns = paper_columns([s.name for s in cfg.data.test], ev.tepe)
+    dropout = any(r.flag_frames.get("dropout") for r in results)
+    columns = paper_columns([s.name for s in cfg.data.test], ev.tepe, dropout)
     summary = summarize(cfg, results, len(dataset), out_dir, checkpoint, columns)
     report = format_report(summary, results, columns)
     print(report)
@@ -442,8 +479,12 @@ def summarize(
     zero_agg = aggregate((r.zero_metrics, r.frames) for r in scored)
     tepe_key = f"{TEPE_ABS_PREFIX if ev.tepe == 'abs' else TEPE_PREFIX}_mean"
     agg = aggregate((r.metrics, r.frames) for r in scored)
-    # Degraded-frame EPE: weighted by each sequence's number of degraded frames (a frame mean).
-    agg.update(aggregate((r.degraded_metrics, r.degraded_frames) for r in scored if r.degraded_frames))
+    # Flagged-frame metrics: weighted by each sequence's number of flagged frames (a frame mean;
+    # dropout TEPE too, whose pairs number about twice the dropout frames).
+    counts = {flag: sum(r.flag_frames.get(flag, 0) for r in scored) for flag in FRAME_FLAGS}
+    for flag in FRAME_FLAGS:
+        agg.update(aggregate((r.flag_metrics[flag], r.flag_frames[flag]) for r in scored if r.flag_frames.get(flag)))
+    oracle = aggregate((r.oracle_metrics, r.flag_frames["dropout"]) for r in scored if r.oracle_metrics)
     memory = _memory_aggregate(results)
     return {
         "method": ev.method,
@@ -453,7 +494,8 @@ def summarize(
         "sequences": [r.to_json() for r in results],
         "aggregate": agg,
         **({"memory": memory} if memory else {}),
-        "num_degraded_frames": sum(r.degraded_frames for r in scored),
+        "num_degraded_frames": counts["degraded"],
+        **({"num_dropout_frames": counts["dropout"], "oracle_aggregate": oracle} if counts["dropout"] else {}),
         "zero_tepe": zero_agg.get(tepe_key),
         "zero_aggregate": zero_agg,
         "num_sequences": len(results),
@@ -513,13 +555,15 @@ def format_report(
     lines = [f"## {label} — {summary['preset']}", "", counts_line(summary), ""]
     scored = [r for r in results if r.metrics]
     if scored:
-        rows = [(r.name, r.frames, {**r.metrics, **r.degraded_metrics}) for r in scored]
+        rows = [(r.name, r.frames, {**r.metrics, **r.subset_metrics}) for r in scored]
         lines += [markdown_table(rows, columns), ""]
         frames = sum(r.frames for r in scored)
         agg_rows = [
             (label, frames, summary["aggregate"]),
             ("zero prediction (TEPE reference)", frames, summary["zero_aggregate"]),
         ]
+        if summary.get("oracle_aggregate"):
+            agg_rows.append(("oracle: previous clean frame's GT", frames, summary["oracle_aggregate"]))
         lines += ["Aggregate (frame-weighted):", "", markdown_table(agg_rows, columns, "method"), ""]
     if summary.get("memory"):
         lines += ["Memory read-out (mean over windows and iterations):", "", memory_table(summary["memory"]), ""]
@@ -584,7 +628,7 @@ def evaluate_with_baselines(cfg: DictConfig) -> dict[str, Any]:
             cfg, {"eval.method": method, "eval.output_dir": str(model_dir / "baselines" / method)}
         )
         out[method] = run_evaluation(sub, dataset)
-    columns = paper_columns([s.name for s in cfg.data.test], cfg.eval.tepe)
+    columns = paper_columns([s.name for s in cfg.data.test], cfg.eval.tepe, "num_dropout_frames" in out["model"])
     out["comparison"] = format_comparison(out, columns)
     print(out["comparison"])
     write_comparison(model_dir, out)

@@ -32,6 +32,8 @@ EPE_PREFIX = "disp_epe"
 TEPE_PREFIX = "disp_temp_epe"
 TEPE_ABS_PREFIX = "disp_temp_abs_epe"
 DEGRADED_EPE_PREFIX = "disp_epe_degraded"  # EPE over the degraded frames only (synthetic)
+DROPOUT_EPE_PREFIX = "disp_epe_dropout"  # EPE over the frames without stereo signal (the probe)
+DROPOUT_TEPE_PREFIX = "disp_temp_epe_dropout"  # TEPE over the frame pairs that contain one
 TEPE_MODES = ("signed", "abs", "both")
 
 
@@ -110,6 +112,20 @@ def sequence_metrics(
     return out
 
 
+def _subset_inputs(pred: Tensor, gt: Tensor, valid: Tensor, frames: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(T, H, W)`` float pred, gt zeroed outside the mask, bool mask, and ``(T,)`` bool frames."""
+    p, d, m = _as_video(pred, "pred"), _as_video(gt, "gt"), _as_video(valid, "valid")
+    frames = torch.as_tensor(frames)
+    if frames.dim() != 1 or frames.shape[0] != p.shape[0] or not (p.shape == d.shape == m.shape):
+        raise ValueError(
+            f"need pred, gt, valid of one shape (T, ...) and frames (T,), got {tuple(pred.shape)}, "
+            f"{tuple(gt.shape)}, {tuple(valid.shape)}, {tuple(frames.shape)}"
+        )
+    m = ((m > 0.5) if m.dtype != torch.bool else m) & torch.isfinite(d)
+    zero = torch.zeros((), dtype=torch.float32, device=p.device)
+    return torch.where(m, p.float(), zero), torch.where(m, d.float(), zero), m, frames.bool().to(p.device)
+
+
 def frame_subset_metrics(
     pred: Tensor, gt: Tensor, valid: Tensor, frames: Tensor, prefix: str = DEGRADED_EPE_PREFIX
 ) -> dict[str, float]:
@@ -126,20 +142,47 @@ def frame_subset_metrics(
     Returns:
         The keys, or ``{}`` when no frame is selected (absent, never NaN).
     """
-    p, d, m = _as_video(pred, "pred"), _as_video(gt, "gt"), _as_video(valid, "valid")
-    frames = torch.as_tensor(frames)
-    if frames.dim() != 1 or frames.shape[0] != p.shape[0] or not (p.shape == d.shape == m.shape):
-        raise ValueError(
-            f"need pred, gt, valid of one shape (T, ...) and frames (T,), got {tuple(pred.shape)}, "
-            f"{tuple(gt.shape)}, {tuple(valid.shape)}, {tuple(frames.shape)}"
-        )
-    frames = frames.bool().to(p.device)
+    p, d, _, frames = _subset_inputs(pred, gt, valid, frames)
     if not bool(frames.any()):
         return {}
-    m = ((m > 0.5) if m.dtype != torch.bool else m) & torch.isfinite(d)
+    return error_summary((p - d).abs()[frames], prefix)
+
+
+def transition_subset_metrics(
+    pred: Tensor, gt: Tensor, valid: Tensor, frames: Tensor, prefix: str = DROPOUT_TEPE_PREFIX
+) -> dict[str, float]:
+    """TEPE (signed, as :func:`sequence_metrics`) over the frame pairs ``(t, t+1)`` of which at
+    least one frame is selected: how a flagged frame's prediction jumps against its neighbours.
+
+    Args: as :func:`frame_subset_metrics`. Returns ``{}`` when no pair contains a selected frame.
+    """
+    p, d, m, frames = _subset_inputs(pred, gt, valid, frames)
+    pairs = frames[:-1] | frames[1:]
+    if not bool(pairs.any()):
+        return {}
     zero = torch.zeros((), dtype=torch.float32, device=p.device)
-    err = torch.where(m, (p.float() - torch.where(m, d.float(), zero)).abs(), zero)
-    return error_summary(err[frames], prefix)
+    err = torch.where(m[:-1] & m[1:], ((p[:-1] - p[1:]) - (d[:-1] - d[1:])).abs(), zero)
+    return error_summary(err[pairs], prefix)
+
+
+def previous_frame_oracle(gt: Tensor, valid: Tensor, frames: Tensor) -> tuple[Tensor, Tensor]:
+    """The oracle of the dropout probe: each selected frame takes the ground truth of the nearest
+    earlier frame that is not selected (the answer the other frames hold).
+
+    Args:
+        gt, valid: ``(T, 1, H, W)`` or ``(T, H, W)``; frames: ``(T,)`` bool, frame 0 not selected.
+    Returns:
+        ``(prediction, valid)`` of gt's shape: the copied GT, and valid where both frames are.
+    """
+    frames = torch.as_tensor(frames).bool()
+    if frames.dim() != 1 or frames.shape[0] != gt.shape[0] or bool(frames[0]):
+        raise ValueError(f"frames must be (T,) = ({gt.shape[0]},) bool with frame 0 unselected, got {frames.tolist()}")
+    source = torch.arange(gt.shape[0])
+    for t in range(1, gt.shape[0]):
+        if frames[t]:
+            source[t] = source[t - 1]
+    valid = valid.bool() if valid.dtype == torch.bool else valid > 0.5
+    return gt[source], valid & valid[source]
 
 
 def aggregate(results: Iterable[tuple[Mapping[str, float], int]]) -> dict[str, float]:
@@ -176,6 +219,8 @@ def zero_prediction_metrics(gt: Tensor, valid: Tensor, tepe: str = "signed") -> 
 __all__ = [
     "BAD_THRESHOLDS",
     "DEGRADED_EPE_PREFIX",
+    "DROPOUT_EPE_PREFIX",
+    "DROPOUT_TEPE_PREFIX",
     "EPE_PREFIX",
     "TEPE_ABS_PREFIX",
     "TEPE_MODES",
@@ -184,6 +229,8 @@ __all__ = [
     "bad_key",
     "error_summary",
     "frame_subset_metrics",
+    "previous_frame_oracle",
     "sequence_metrics",
+    "transition_subset_metrics",
     "zero_prediction_metrics",
 ]

@@ -362,14 +362,14 @@ class AttentionMemory(_ProjectedValues):
         trace = state.trace if state.trace is None else [*state.trace, picked.detach()]
         stats = state.stats
         if stats is not None:  # diagnostics: only when the caller's state asks for them
-            stats = [*stats, self._stats(played, out, f_cost, picked, state.stats_queries)]
+            stats = [*stats, self._stats(played, out, f_cost, picked, state.stats_queries, confidence)]
         return f_agg, replace(
             state, counts=counts, iteration=state.iteration + 1, extra=extra, trace=trace, stats=stats
         )
 
     @torch.no_grad()
     def _stats(self, played: tuple[Tensor, Tensor, Tensor, Optional[Tensor]], out: Tensor, f_cost: Tensor,
-               picked: Tensor, queries: int) -> ReadoutStats:
+               picked: Tensor, queries: int, confidence: Optional[Tensor] = None) -> ReadoutStats:
         """:class:`ReadoutStats` of one read-out (exact rows for ``queries`` probed positions)."""
         b, t, kk = picked.shape
         qf, kf, _, valid = played
@@ -381,4 +381,5 @@ class AttentionMemory(_ProjectedValues):
             share=readout_share(self.alpha, out, f_cost),
             picked=picked.detach(),
             mass=mass.reshape(b, t, kk),
+            confidence=None if confidence is None else confidence.detach().float().mean((2, 3, 4)),
         )

@@ -15,7 +15,8 @@ For one read-out, :func:`readout_stats` records
 * ``share``: ``||alpha * out_t|| / ||F_cost_t||`` per frame (Frobenius norms over C, h, w): how
   much of the GRU's memory input the read-out actually changes;
 * ``picked``: the frames each query frame read (``-1`` = empty slot), and ``mass``: the attention
-  mass each read slot received, averaged over the probed queries (rows sum to 1).
+  mass each read slot received, averaged over the probed queries (rows sum to 1);
+* ``confidence``: the mean confidence u of each frame at this read-out (PPM's QAM reads it).
 
 A :class:`~ppmstereo.memory.MemoryState` carries them in its optional ``stats`` list (one
 :class:`ReadoutStats` per read-out, like ``trace``); ``state.stats is None`` (the default) costs
@@ -47,6 +48,7 @@ class ReadoutStats:
         share: (B, T) ``||alpha * out_t|| / ||F_cost_t||``.
         picked: (B, T, K) long, frames read by each query frame, -1 for an empty slot.
         mass: (B, T, K) attention mass per read slot (0 on empty slots), rows sum to 1.
+        confidence: (B, T) mean confidence u per frame, or None (a network without confidence head).
     """
 
     alpha: Tensor
@@ -55,6 +57,7 @@ class ReadoutStats:
     share: Tensor
     picked: Tensor
     mass: Tensor
+    confidence: Optional[Tensor] = None
 
 
 def probe_positions(positions: int, queries: int = PROBE_QUERIES, device: Optional[torch.device] = None) -> Tensor:
@@ -192,15 +195,19 @@ def stats_record(stats: Sequence[ReadoutStats], batch: int = 0) -> dict[str, Any
     """One scale's read-outs of batch element ``batch`` as lists (JSON; inspect_memory.py).
 
     Returns ``alpha``, ``entropy``, ``share``: one value per read-out (mean over frames), and
-    ``picked`` / ``mass``: one (T, K) nested list per read-out.
+    ``picked`` / ``mass``: one (T, K) nested list per read-out; ``confidence``: one (T,) list per
+    read-out (when the network has a confidence head).
     """
-    return {
+    out = {
         "alpha": [float(s.alpha) for s in stats],
         "entropy": [float(s.entropy[batch].float().mean()) for s in stats],
         "share": [float(s.share[batch].float().mean()) for s in stats],
         "picked": [s.picked[batch].tolist() for s in stats],
         "mass": [[[round(float(x), 6) for x in row] for row in s.mass[batch].tolist()] for s in stats],
     }
+    if stats and all(s.confidence is not None for s in stats):
+        out["confidence"] = [[round(float(x), 6) for x in s.confidence[batch].tolist()] for s in stats]
+    return out
 
 
 def mean_summaries(summaries: Sequence[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:

@@ -26,7 +26,7 @@ import os
 import random
 import re
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping, Optional
 
@@ -71,6 +71,7 @@ class TrainState:
     validated_step: int = 0  # the last step whose validation finished
     clips_read: int = 0  # by this rank (data.on_error=replace counts against it)
     replaced_total: int = 0  # samples data.on_error=replace swapped on this rank
+    alpha_grad_signs: dict = field(default_factory=dict)  # per scale [#pos, #neg, #zero] (alpha_signs.py)
 
 
 def restore_training_state(tr: "Trainer", payload: dict, path: Path) -> TrainState:
@@ -96,6 +97,7 @@ def restore_training_state(tr: "Trainer", payload: dict, path: Path) -> TrainSta
         validated_step=int(payload.get("validated_step", payload["step"])),  # older files: assume done
         clips_read=_this_ranks(payload, "clips_read_per_rank", tr.info),
         replaced_total=_this_ranks(payload, "replaced_per_rank", tr.info),
+        alpha_grad_signs={k: list(v) for k, v in (payload.get("alpha_grad_signs") or {}).items()},
     )
     tr.logger.info(f"resumed from {path} at step {state.step} (epoch {state.epoch}, batch {state.index})")
     return state
@@ -164,6 +166,7 @@ def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:
             "validated_step": state.validated_step,
             "clips_read_per_rank": [c for c, _ in counts],
             "replaced_per_rank": [r for _, r in counts],
+            "alpha_grad_signs": state.alpha_grad_signs,
         }
         ckpt_dir = tr.checkpoint_dir
         # last.pt first: resume reads it, so a kill between the two writes loses nothing.

@@ -28,6 +28,7 @@ from ppmstereo.checkpoint import load_checkpoint, load_pretrained, unwrap_model
 from ppmstereo.data.faults import ON_ERROR, TooManyBadSamples, load_or_replace
 from ppmstereo.errors import UserError
 from ppmstereo.runtime import autocast, computes_on_cpu, flush_denormals, set_tf32
+from ppmstereo.training.alpha_signs import count_alpha_signs
 from ppmstereo.training.checkpoint import TrainState, restore_training_state, save_training_checkpoint
 from ppmstereo.training.distributed import (
     DistInfo,
@@ -295,6 +296,8 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
         stats_step = _is_log_step(tr, state.step + 1)
         _count_replaced(tr, state, batch)
         metrics, applied, out = train_step(tr, batch, memory_stats=stats_step)
+        if applied:  # gradients of this step are still there (all-reduced under DDP)
+            count_alpha_signs(tr.bare_model, state.alpha_grad_signs)
         _step_schedule(tr, applied)
         state.step += 1
         state.index += 1

@@ -17,17 +17,20 @@ class UpdateAttention(nn.Module):
     Args:
         dim: channels of the GRU input.
         heads: heads of both attentions.
+        temporal: False drops the temporal attention (ours: the temporally blind control).
     """
 
-    def __init__(self, dim: int, heads: int = 8) -> None:
+    def __init__(self, dim: int, heads: int = 8, temporal: bool = True) -> None:
         super().__init__()
-        self.time_attn = TemporalAttentionLayer(dim, heads)
+        self.time_attn = TemporalAttentionLayer(dim, heads) if temporal else None
         self.space_attn = LinearAttentionLayer(dim, heads)
 
     def forward(self, x: Tensor) -> Tensor:
         b, c, t, h, w = x.shape
         seq = x.permute(0, 3, 4, 2, 1).reshape(b * h * w, t, c)  # per-pixel sequences over T
-        seq = self.time_attn(seq).view(b, h, w, t, c)
+        if self.time_attn is not None:
+            seq = self.time_attn(seq)
+        seq = seq.view(b, h, w, t, c)
         tokens = seq.permute(0, 3, 1, 2, 4).reshape(b * t, h * w, c)  # per-frame tokens
         tokens = self.space_attn(tokens, tokens)
         return tokens.view(b, t, h, w, c).permute(0, 4, 1, 2, 3)

@@ -13,13 +13,17 @@ MASK_KINDS = ("convex2d", "convex3d")
 class FlowHead3D(nn.Module):
     """Δflow from the hidden state: Conv3d 3x3x3 -> ReLU -> Conv3d 3x3x3 to 2 channels (x, y).
 
-    (B, hidden_dim, T, h, w) -> (B, 2, T, h, w).
+    (B, hidden_dim, T, h, w) -> (B, 2, T, h, w). ``kernel_t`` = 1 makes both kernels 1x3x3, per
+    frame (ours: the temporally blind control).
     """
 
-    def __init__(self, hidden_dim: int, mid_channels: int = 256) -> None:
+    def __init__(self, hidden_dim: int, mid_channels: int = 256, kernel_t: int = 3) -> None:
         super().__init__()
-        self.conv1 = Conv3d(hidden_dim, mid_channels, 3, padding=1)
-        self.conv2 = Conv3d(mid_channels, 2, 3, padding=1)
+        if kernel_t not in (1, 3):
+            raise ValueError(f"flow head kernel_t must be 1 or 3, got {kernel_t}")
+        size, pad = (kernel_t, 3, 3), (kernel_t // 2, 1, 1)
+        self.conv1 = Conv3d(hidden_dim, mid_channels, size, padding=pad)
+        self.conv2 = Conv3d(mid_channels, 2, size, padding=pad)
         self.relu = nn.ReLU(inplace=True)
 
     def forward(self, net: Tensor) -> Tensor:
