@@ -11,12 +11,15 @@ Modules never see these objects: ``build_*`` functions read them and pass plain 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, List, Optional, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
+
+from ppmstereo import choices
 
 # --------------------------------------------------------------------------------------------
 # Model (paper §3; docs/paper_vs_code.md). Defaults follow the paper; the released code's choices are options.
@@ -93,15 +96,12 @@ class MemoryConfig:
     pick: bool = True  # off: attend to all candidates, play still on
     play: bool = True  # off: plain read-out of the picked frames
     use_confidence: bool = True  # QAM term S^c
-    use_similarity: bool = True  # QAM term S^r's similarity factor
-    use_redundancy: bool = True  # QAM redundancy regulariser R
-    use_weights: bool = True  # play: scale keys by normalised scores
-    use_pe: bool = True  # play: temporal position encoding
-    similarity: str = "paper"  # paper (avg-pool + L2) | official (max-pool, channel mean, cosine)
+    # Each of PPM's variant terms is one key; `none` switches the term off (Tables 4-5).
+    similarity: str = "paper"  # QAM's S^r factor: paper (avg-pool + L2) | official (max-pool, channel mean, cosine) | none
     pool_size: int = 4  # pooling factor of the similarity descriptor
-    redundancy: str = "paper"  # paper exp(-t_k/T) | official exp(-n_k/(sum n + T))
-    weights: str = "sum"  # sum (S / sum S, paper) | mean (S / mean S, released code)
-    pe: str = "learned"  # learned (interpolated) | sinusoid (released code)
+    redundancy: str = "paper"  # QAM's regulariser R: paper exp(-t_k/T) | official exp(-n_k/(sum n + T)) | none
+    weights: str = "sum"  # play's key weights: sum (S / sum S, paper) | mean (S / mean S, released code) | none
+    pe: str = "learned"  # play's temporal PE: learned (interpolated) | sinusoid (released code) | none
     pe_frames: int = 5  # learned PE size = training clip length
     softmax_scale: str = "sqrt"  # sqrt (1/sqrt(D)) | official (c^-1/2 log_12000(2c))
     # Initialisation (neither paper nor release specifies one; ours; docs/memory.md). Weights loaded from
@@ -115,7 +115,6 @@ class MemoryConfig:
     usage_ema: float = 0.8  # rmem relevance smoothing
     ucb_c: float = 1.5  # rmem exploration constant
     ucb_offset: float = 8.0  # rmem count offset
-    return_trace: bool = False  # record which frames each query picked
 
 
 @dataclass
@@ -311,10 +310,30 @@ class EvalConfig:
     save_predictions: bool = False  # write predictions/<sequence>.npy (always for data without GT)
     memory_stats: bool = True  # windowed: record alpha, attention entropy, share, picks (result_eval.json)
     flush_denormal: bool = True  # CPU: flush denormal floats to zero (ppmstereo/runtime.py)
+    # The table's columns (ppmstereo.evaluation.evaluator.COLUMNS); each eval preset lists the
+    # paper's for its data (Sintel: δ3px, Dynamic Replica: δ1px; docs/protocol.md).
+    columns: List[str] = field(default_factory=lambda: [
+        "epe", "bad_1px", "bad_3px", "tepe", "temp_bad_1px", "temp_bad_3px"])
+
+
+#: The config layout's version, stored in every checkpoint; :func:`migrate` reads older ones.
+#: 2: ``model.memory.use_{similarity,redundancy,weights,pe}`` merged into their kind keys (``none`` = off);
+#: ``model.memory.return_trace`` removed (the trace is asked of the forward pass).
+CONFIG_VERSION = 2
+
+#: Keys that no longer exist -> what to write instead (docs/changelog.md).
+RENAMED = {
+    f"model.memory.use_{key}": f"was renamed: set model.memory.{key}=none to switch the term off (else one of "
+                               f"{', '.join(v for v in kinds if v != 'none')})"
+    for key, kinds in (("similarity", choices.SIMILARITIES), ("redundancy", choices.REDUNDANCIES),
+                       ("weights", choices.WEIGHT_MODES), ("pe", choices.PE_KINDS))
+}
+RENAMED["model.memory.return_trace"] = "was removed: the picks are recorded by model(..., return_trace=True)"
 
 
 @dataclass
 class Config:
+    version: int = CONFIG_VERSION  # of the config layout (see CONFIG_VERSION)
     run: RunConfig = field(default_factory=RunConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
@@ -351,7 +370,22 @@ def _read_yaml(path: Path, seen: tuple[Path, ...]) -> DictConfig:
     return OmegaConf.merge(merged, node)
 
 
+def _renamed_keys(delta: Any, prefix: str = "") -> list[str]:
+    """The keys of ``delta`` (nested) that :data:`RENAMED` lists."""
+    found = []
+    if isinstance(delta, (DictConfig, dict)):
+        for key, value in delta.items():
+            name = f"{prefix}{key}"
+            if name in RENAMED:
+                found.append(name)
+            found += _renamed_keys(value, f"{name}.")
+    return found
+
+
 def _merge_checked(schema: DictConfig, delta: Any, source: str) -> DictConfig:
+    renamed = _renamed_keys(delta)
+    if renamed:
+        raise ConfigError(f"{source}: {renamed[0]} {RENAMED[renamed[0]]}")
     try:
         return OmegaConf.merge(schema, delta)
     except OmegaConfBaseException as exc:
@@ -384,13 +418,47 @@ def load_config(path: Optional[str] = None, overrides: Sequence[str] = ()) -> Di
             raise ConfigError(f"cannot parse overrides {list(overrides)}: {exc}") from None
         cfg = _merge_checked(cfg, delta, "command line")
     OmegaConf.resolve(cfg)
+    _check_choices(cfg, str(path) if path is not None else "defaults")
     OmegaConf.set_readonly(cfg, True)
     return cfg
 
 
+def _check_choices(cfg: DictConfig, source: str) -> None:
+    try:
+        choices.check_choices(cfg)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def migrate(data: dict) -> dict:
+    """A stored config (``OmegaConf.to_container`` output) of an older layout, brought to
+    :data:`CONFIG_VERSION`; the input is not changed.
+
+    Version 1 (no ``version`` key; checkpoints written before 2026-12-17): ``model.memory``'s
+    ``use_similarity`` / ``use_redundancy`` / ``use_weights`` / ``use_pe`` flags; a false flag
+    becomes ``none`` in the matching kind key, a true one leaves the kind as it was;
+    ``return_trace`` (a default for the forward pass's argument) is dropped.
+    """
+    out = copy.deepcopy(dict(data))
+    version = int(out.get("version", 1))
+    if version > CONFIG_VERSION:
+        raise ConfigError(f"stored config has version {version}, newer than this code's {CONFIG_VERSION}")
+    if version < 2:
+        memory = (out.get("model") or {}).get("memory") or {}
+        for key in ("similarity", "redundancy", "weights", "pe"):
+            if not memory.pop(f"use_{key}", True):
+                memory[key] = "none"
+        memory.pop("return_trace", None)
+    out["version"] = CONFIG_VERSION
+    return out
+
+
 def config_from_dict(data: dict) -> DictConfig:
-    """Rebuild a resolved config from ``OmegaConf.to_container`` output (e.g. a checkpoint)."""
-    return _merge_checked(OmegaConf.structured(Config), OmegaConf.create(data), "stored config")
+    """Rebuild a resolved config from ``OmegaConf.to_container`` output (e.g. a checkpoint),
+    migrated from an older layout first (:func:`migrate`)."""
+    cfg = _merge_checked(OmegaConf.structured(Config), OmegaConf.create(migrate(data)), "stored config")
+    _check_choices(cfg, "stored config")
+    return cfg
 
 
 def to_yaml(cfg: DictConfig) -> str:

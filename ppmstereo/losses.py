@@ -27,9 +27,7 @@ from typing import Any, Optional, Sequence
 import torch
 from torch import Tensor, nn
 
-GAMMA_MODES = ("paper", "official")
-CONF_TARGETS = ("paper", "official")
-POOLINGS = ("mean", "per_frame")
+from ppmstereo.choices import GAMMA_MODES, CONF_TARGETS, POOLINGS  # noqa: E402,F401  (one table of every config choice)
 
 
 def valid_mask(

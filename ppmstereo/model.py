@@ -39,6 +39,7 @@ from ppmstereo.encoder import (
     split_context,
 )
 from ppmstereo.memory import MemoryReadout, MemoryState, build_memory
+from ppmstereo.memory.stats import PROBE_QUERIES
 from ppmstereo.update import (
     ConfidenceHead,
     ConvexMask,
@@ -47,10 +48,7 @@ from ppmstereo.update import (
     SeparableConvGRU3D,
     UpdateAttention,
     UpdateBlock,
-    convex_upsample_2d,
-    convex_upsample_3d,
     resize_flow,
-    to_video,
 )
 
 SCALES = (16, 8, 4)  # working strides of the cascade, coarse to fine
@@ -111,7 +109,6 @@ class PPMStereo(nn.Module):
         memories: one :class:`MemoryReadout` per scale.
         hidden_dim: channels of ``net`` (the rest of the split is ``inp``).
         train_iters, test_iters: default N in training / eval mode.
-        trace_memory: record picked frames by default.
         handoff: ``released`` (the flow changes sign at each scale change) or ``consistent``.
     """
 
@@ -127,7 +124,6 @@ class PPMStereo(nn.Module):
         hidden_dim: int,
         train_iters: int = 10,
         test_iters: int = 20,
-        trace_memory: bool = False,
         handoff: str = "released",
     ) -> None:
         super().__init__()
@@ -143,8 +139,17 @@ class PPMStereo(nn.Module):
         self.memories = nn.ModuleList(memories)
         self.hidden_dim = hidden_dim
         self.train_iters, self.test_iters = train_iters, test_iters
-        self.trace_memory = trace_memory
         self.handoff_sign = HANDOFF_SIGNS[handoff]
+
+    def init_memory_states(self, batch: int, frames: int, device: torch.device, *, trace: bool = False,
+                           stats: bool = False, stats_queries: int = PROBE_QUERIES) -> list[MemoryState]:
+        """Fresh memory states, one per scale (1/16, 1/8, 1/4): the one place they are made, for
+        the forward pass and every caller that wants the picks (``trace``) or the read-out
+        diagnostics (``stats``, :mod:`ppmstereo.memory.stats`; ``stats_queries`` probed positions
+        per frame). Pass them as ``memory_states``; the output's ``memory_states`` carry what
+        they recorded."""
+        return [m.init_state(batch, frames, device, trace=trace, stats=stats, stats_queries=stats_queries)
+                for m in self.memories]
 
     def num_parameters(self, trainable_only: bool = False) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
@@ -190,7 +195,7 @@ class PPMStereo(nn.Module):
         if memory_states is not None and len(memory_states) != len(SCALES):
             raise ValueError(f"memory_states needs one state per scale ({len(SCALES)}), got {len(memory_states)}")
         b, t, _, height, width = left.shape
-        trace = return_trace or self.trace_memory
+        trace = return_trace
         l_img = (left.flatten(0, 1) / 255.0) * 2.0 - 1.0  # (B*T, 3, H, W) in [-1, 1], as released
         r_img = (right.flatten(0, 1) / 255.0) * 2.0 - 1.0
 
@@ -198,6 +203,7 @@ class PPMStereo(nn.Module):
         extra = self.context_encoder(l_img) if self.context_encoder is not None else [None] * len(SCALES)
         steps = (n_iters // 2, n_iters // 2, n_iters)  # N/2 at 1/16, N/2 at 1/8, N at 1/4
         out = PPMStereoOutput(disparity=left.new_zeros(0), trace={} if trace else None)
+        states = memory_states if memory_states is not None else self.init_memory_states(b, t, left.device, trace=trace)
         carry: Optional[_ScaleCarry] = None
         for i, name in enumerate(SCALE_NAMES):
             f_left, f_right = pyramid[i]
@@ -209,80 +215,81 @@ class PPMStereo(nn.Module):
                 flow = self.handoff_sign * resize_flow(carry.flow, size)
                 net = (net + _upsample_like(carry.net, size)) / 2.0
                 motion_state = None if carry.motion_state is None else _upsample_like(carry.motion_state, size)
-            memory = self.memories[i]
-            state = memory_states[i] if memory_states is not None else memory.init_state(b, t, left.device, trace=trace)
+            state = states[i]
             if trace and state.trace is None:
                 state = replace(state, trace=[])
             seen = len(state.trace) if state.trace is not None else 0
             emits = i == len(SCALES) - 1 or return_stages
-            carry, state = self._run_scale(
+            scale = self._run_scale(
                 i, self.correlation.build(f_left, f_right), _ScaleCarry(flow, net, motion_state), inp, state,
-                steps[i], (b, t), (height, width), out, emits,
+                steps[i], t, (height, width), emits,
             )
+            carry, state = scale.carry, scale.state
+            if self.training:  # every iteration is supervised
+                out.predictions += scale.predictions
+                out.confidences += scale.confidences
+            if scale.disparity is not None:
+                out.stages[name] = scale.disparity
+                out.disparity, out.confidence = scale.disparity, scale.confidence
             out.memory_states.append(state)
             if out.trace is not None and state.trace is not None:
                 out.trace[name] = state.trace[seen:]
         return out
 
-    def _convex_up(self, block: UpdateBlock, flow: Tensor, mask: Tensor, t: int) -> Tensor:
-        """Convex x4 of the 2-channel flow: (B*T, 2, h, w) -> (B*T, 2, 4h, 4w), values x4."""
-        up = convex_upsample_3d if block.mask.kind == "convex3d" else convex_upsample_2d
-        return up(to_video(flow, t), mask, block.mask.factor).transpose(1, 2).flatten(0, 1)
-
-    def _run_scale(
-        self, i: int, corr_volume: Any, carry: _ScaleCarry, inp: Tensor, state: MemoryState, steps: int,
-        bt: tuple[int, int], full_size: tuple[int, int], out: PPMStereoOutput, emits: bool,
-    ) -> tuple[_ScaleCarry, MemoryState]:
-        """The refinement iterations of one scale (Algorithm 1); appends predictions to ``out``.
+    def _run_scale(self, i: int, corr_volume: Any, carry: _ScaleCarry, inp: Tensor, state: MemoryState,
+                   steps: int, frames: int, full_size: tuple[int, int], emits: bool) -> "_ScaleResult":
+        """The refinement iterations of one scale (Algorithm 1).
 
         Training mode upsamples every iteration (each is supervised); eval mode only the last
         iteration of each scale (the hand-off reads it; the convex step of the others is skipped).
         """
         block, memory = self.update_blocks[i], self.memories[i]
-        b, t = bt
-        flow, net, motion_state = carry.flow, carry.net, carry.motion_state
-
-        def as_video(x: Tensor) -> Tensor:  # (B*T, C, h, w) -> (B, T, C, h, w), a view
-            return x.unflatten(0, (b, t))
-
-        keys = memory.prepare(as_video(inp)) if block.memory_input else None
-        static = block.static_context(inp, t)  # inp's share of the GRU gates, once per scale
+        flow, net = carry.flow, carry.net
+        keys, static, motion_state = block.prepare(inp, frames, memory, carry.motion_state)
         h, w = flow.shape[-2:]
         fine = resize_flow(flow, (4 * h, 4 * w))  # what a scale with no iterations (N = 1) hands on
-        if motion_state is None and block.motion.state_init is not None:  # first scale: m from inp
-            motion_state = block.motion.state_init(inp)
+        result = _ScaleResult()
         for n in range(steps):
-            flow = flow.detach()  # RAFT: no gradient through the lookup position
-            corr = corr_volume.lookup(-flow[:, :1])  # disparity = -flow_x
-            f_cost, motion_state = block.motion(corr, flow, motion_state, inp)
-            u = f_agg = None
-            if block.conf_head is not None or block.memory_input:
-                v = memory.values(as_video(f_cost))
-                if block.conf_head is not None:  # from the hidden state before this update
-                    u = block.conf_head(net, v.flatten(0, 1))
-                if block.memory_input:
-                    agg, state = memory(as_video(f_cost), v, None if u is None else as_video(u), keys, state)
-                    f_agg = agg.flatten(0, 1)
-            net, hidden, delta = block(net, inp, f_cost, f_agg, t, static)
-            flow = flow + delta
             last = n == steps - 1
-            if not (self.training or last):
+            upsampled = self.training or last
+            flow = flow.detach()  # RAFT: no gradient through the lookup position
+            it = block.step(net=net, inp=inp, flow=flow, corr_volume=corr_volume, motion_state=motion_state,
+                            memory=memory, keys=keys, memory_state=state, frames=frames, static=static,
+                            with_mask=upsampled)
+            net, motion_state, state = it.net, it.motion_state, it.memory_state
+            flow = flow + it.delta
+            if not upsampled:
                 continue
             # The last iteration's x4 flow is also what the release hands to the next scale.
-            fine = self._convex_up(block, flow, block.mask(hidden), t)
-            if not (self.training or emits):
-                continue
-            disp = -resize_flow(fine, full_size)[:, :1]
-            conf = None if u is None else F.interpolate(u, size=full_size, mode="bilinear", align_corners=False)
-            if self.training:
-                out.predictions.append(as_video(disp))
-                if conf is not None:
-                    out.confidences.append(as_video(conf))
-            if last:
-                out.stages[SCALE_NAMES[i]] = as_video(disp)
-                out.disparity = as_video(disp)
-                out.confidence = None if conf is None else as_video(conf)
-        return _ScaleCarry(fine, net, motion_state), state
+            fine = block.mask.upsample(flow, it.mask, frames)
+            if self.training or emits:
+                result.add(-resize_flow(fine, full_size)[:, :1], it.confidence, full_size, frames, last)
+        result.carry, result.state = _ScaleCarry(fine, net, motion_state), state
+        return result
+
+
+@dataclass
+class _ScaleResult:
+    """What one scale's iterations produce: full-size predictions (every iteration in training,
+    the last one in eval), the last prediction and confidence, the hand-off and the memory state."""
+
+    predictions: list[Tensor] = field(default_factory=list)  # (B, T, 1, H, W) each
+    confidences: list[Tensor] = field(default_factory=list)
+    disparity: Optional[Tensor] = None
+    confidence: Optional[Tensor] = None
+    carry: Optional[_ScaleCarry] = None
+    state: Optional[MemoryState] = None
+
+    def add(self, disp: Tensor, u: Optional[Tensor], size: tuple[int, int], frames: int, last: bool) -> None:
+        """Record one full-size disparity (B*T, 1, H, W) and its confidence u at working size."""
+        conf = None if u is None else F.interpolate(u, size=size, mode="bilinear", align_corners=False)
+        disp_v = disp.unflatten(0, (-1, frames))
+        conf_v = None if conf is None else conf.unflatten(0, (-1, frames))
+        self.predictions.append(disp_v)
+        if conf_v is not None:
+            self.confidences.append(conf_v)
+        if last:
+            self.disparity, self.confidence = disp_v, conf_v
 
 
 def _build_context(cfg: Any, channels: int) -> Optional[nn.Module]:
@@ -358,7 +365,6 @@ def build_model(cfg: Any) -> PPMStereo:
         hidden_dim=cfg.hidden_dim,
         train_iters=cfg.train_iters,
         test_iters=cfg.test_iters,
-        trace_memory=cfg.memory.return_trace,
         handoff=cfg.handoff,
     )
 

@@ -36,7 +36,7 @@ import torch
 
 from ppmstereo.errors import UserError
 
-AMP_MODES = ("none", "bf16", "fp16")
+from ppmstereo.choices import AMP_MODES  # noqa: E402,F401  (one table of every config choice)
 _AMP_DTYPES = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 

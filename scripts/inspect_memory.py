@@ -87,7 +87,7 @@ def run_clip(model: torch.nn.Module, sample: dict, iters: int, queries: int, tra
     padder = InputPadder(left.shape, divis_by=32)
     lp, rp = padder.pad(left, right)
     t = left.shape[0]
-    states = [m.init_state(1, t, lp.device, stats=True, stats_queries=queries) for m in model.memories]
+    states = model.init_memory_states(1, t, lp.device, stats=True, stats_queries=queries)
     model.train(train_mode)
     with torch.no_grad():
         out = model(lp[None], rp[None], iters=iters, memory_states=states)

@@ -63,8 +63,7 @@ def probe(config: str, overrides: list[str], batches: int, seed: int) -> dict[st
     grads, summaries = [], []
     for i in range(batches):
         batch = collate_stereo([dataset[i * bs + j] for j in range(bs)])
-        states = [m.init_state(batch.batch_size, batch.num_frames, batch.left.device, stats=True)
-                  for m in model.memories]
+        states = model.init_memory_states(batch.batch_size, batch.num_frames, batch.left.device, stats=True)
         model.zero_grad(set_to_none=True)
         out = model(batch.left, batch.right, memory_states=states)
         loss, _ = loss_fn(out.predictions, out.confidences, batch.disparity, batch.valid)

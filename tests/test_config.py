@@ -51,3 +51,73 @@ def test_unknown_key_in_file(tmp_path):
 def test_every_config_file_loads(path):
     cfg = load_config(str(path))
     assert cfg.model.hidden_dim > 0
+
+
+# ---- version 2: one key per variant term, checked once at load; older configs migrate ----------
+
+V1 = Path(__file__).resolve().parent / "data" / "config_v1_tiny.json"
+
+
+def test_choice_keys_are_checked_when_the_config_loads():
+    from ppmstereo.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match=r"model.memory.pe must be one of learned, sinusoid, none; got 'fourier'"):
+        load_config(None, ["model.memory.pe=fourier"])
+    with pytest.raises(ConfigError, match=r"data.test\[0\].windows must be one of first, tiled"):
+        load_config("configs/eval/synthetic.yaml", ["data.test=[{name: synthetic, split: test, windows: all}]"])
+    with pytest.raises(ConfigError, match="eval.tepe must be one of"):
+        load_config(None, ["eval.tepe=median"])
+
+
+def test_old_keys_on_the_command_line_say_what_they_became():
+    from ppmstereo.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match=r"model.memory.use_pe was renamed: set model.memory.pe=none"):
+        load_config(None, ["model.memory.use_pe=false"])
+    with pytest.raises(ConfigError, match=r"use_similarity was renamed: set model.memory.similarity=none"):
+        load_config(None, ["model.memory.use_similarity=false"])
+    with pytest.raises(ConfigError, match=r"return_trace was removed"):
+        load_config(None, ["model.memory.return_trace=true"])
+
+
+def test_a_version_1_checkpoint_config_migrates_and_its_checkpoint_loads(tmp_path):
+    """The stored config of a checkpoint written before version 2 (the tiny preset with the
+    redundancy term and the PE off, as the old flags said it)."""
+    import json
+
+    from ppmstereo.checkpoint import save_checkpoint
+    from ppmstereo.config import CONFIG_VERSION, config_from_dict, migrate
+    from ppmstereo.model import build_model
+    from ppmstereo.model_loading import build_model_from_checkpoint
+
+    old = json.loads(V1.read_text())
+    assert "version" not in old and old["model"]["memory"]["use_pe"] is False
+    new = migrate(old)
+    assert "use_pe" in old["model"]["memory"]  # the input is left as it was
+    memory = new["model"]["memory"]
+    assert new["version"] == CONFIG_VERSION and not any(k.startswith("use_") and k != "use_confidence" for k in memory)
+    assert "return_trace" not in memory
+    assert (memory["pe"], memory["redundancy"], memory["similarity"], memory["weights"]) == ("none", "none", "paper", "sum")
+    cfg = config_from_dict(old)
+    assert cfg.model.memory.pe == "none" and cfg.model.encoder.sst_temporal  # keys added since: defaults
+    model = build_model(cfg.model)
+    assert all(m.pe is None for m in model.memories)
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, {"config": old, "model": model.state_dict(), "step": 1})
+    loaded, loaded_cfg = build_model_from_checkpoint(path)
+    assert loaded_cfg.version == CONFIG_VERSION and loaded_cfg.model.memory.redundancy == "none"
+    with pytest.raises(Exception, match="newer"):
+        migrate({**old, "version": CONFIG_VERSION + 1})
+
+
+def test_every_choice_key_exists_with_an_allowed_default():
+    from ppmstereo.choices import CHOICES, HANDOFFS, _values
+    from ppmstereo.config import load_config
+    from ppmstereo.model import HANDOFF_SIGNS
+
+    cfg = load_config("configs/eval/synthetic.yaml")
+    for key, allowed in CHOICES.items():
+        found = list(_values(cfg, key))
+        assert found or "[]" in key, f"{key} is not a config key"
+        assert all(value in allowed for _, value in found), key
+    assert tuple(HANDOFF_SIGNS) == HANDOFFS

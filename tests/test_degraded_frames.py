@@ -92,21 +92,23 @@ def _seq(name, flags, err):
 
 
 def test_evaluator_weights_degraded_epe_by_degraded_frames(tmp_path):
-    from ppmstereo.evaluation.evaluator import evaluate_predictor, paper_columns, summarize
+    from ppmstereo.evaluation.evaluator import eval_columns, evaluate_predictor, summarize
 
     # the prediction is off by the value stored in the left view: 1 px on a, 3 px on b
     data = [_seq("a", [True, False, False, False], 1), _seq("b", [True, True, True, False], 3)]
     results = evaluate_predictor(lambda left, right: 5.0 + left[:, :1], data)
     cfg = load_config(None, [f"eval.output_dir={tmp_path}"])
-    res = summarize(cfg, results, 2, tmp_path, None, paper_columns(["synthetic"]))
+    res = summarize(cfg, results, 2, tmp_path, None, eval_columns(["epe", "epe_degraded"]))
     assert res["num_degraded_frames"] == 4
     # a frame mean over the 4 degraded frames (1 + 3 + 3 + 3) / 4, not the frame-weighted 2.0
     assert res["aggregate"]["disp_epe_degraded_mean"] == pytest.approx(2.5)
     assert res["aggregate"]["disp_epe_mean"] == pytest.approx(2.0)
     assert res["sequences"][1]["degraded_frames"] == 3
     assert res["sequences"][0]["metrics"]["disp_epe_degraded_mean"] == pytest.approx(1.0)
-    assert ("EPE deg.", "disp_epe_degraded_mean") in paper_columns(["synthetic"])
-    assert all(key != "disp_epe_degraded_mean" for _, key in paper_columns(["sintel"]))
+    synthetic = load_config("configs/eval/synthetic.yaml").eval
+    assert ("EPE deg.", "disp_epe_degraded_mean") in eval_columns(synthetic.columns)
+    sintel = load_config("configs/eval/sintel_clean.yaml").eval
+    assert all(key != "disp_epe_degraded_mean" for _, key in eval_columns(sintel.columns))
 
 
 def test_evaluator_scores_the_magnitude_as_the_releases_do():
@@ -120,3 +122,17 @@ def test_evaluator_scores_the_magnitude_as_the_releases_do():
     signed = evaluate_predictor(negated, data)[0].metrics["disp_epe_mean"]
     assert signed == pytest.approx(2 * float(gt[data[0]["valid"]].abs().mean()))
     assert load_config(None).eval.abs_disparity is True
+
+
+def test_table_columns_come_from_the_eval_preset():
+    from ppmstereo.evaluation.evaluator import eval_columns
+
+    def labels(preset, tepe="signed"):
+        return [label for label, _ in eval_columns(load_config(f"configs/eval/{preset}.yaml").eval.columns, tepe)]
+
+    assert labels("sintel_clean") == ["EPE", "δ3px", "TEPE", "δt1px", "δt3px"]
+    assert labels("dynamic_replica_test") == ["EPE", "δ1px", "TEPE", "δt1px", "δt3px"]
+    assert labels("synthetic")[:4] == ["EPE", "EPE deg.", "δ1px", "δ3px"]
+    assert labels("sintel_final", "both")[-3:] == ["TEPE|·|", "δt1px|·|", "δt3px|·|"]
+    with pytest.raises(ValueError, match="eval.columns: unknown"):
+        eval_columns(["epe", "nonsense"])

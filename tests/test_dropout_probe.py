@@ -104,14 +104,14 @@ def test_subset_tepe_and_the_previous_frame_oracle_by_hand():
 
 
 def test_evaluator_reports_dropout_frames_and_the_oracle(tmp_path):
-    from ppmstereo.evaluation.evaluator import evaluate_predictor, format_report, paper_columns, summarize
+    from ppmstereo.evaluation.evaluator import eval_columns, evaluate_predictor, format_report, summarize
 
     cfg = load_config(str(PROBE), [f"eval.output_dir={tmp_path}", "data.synthetic.num_test=2",
                                    "data.synthetic.eval_frames=6", "data.synthetic.height=32",
                                    "data.synthetic.width=64"])
     ds = build_dataset(cfg.data, "test")
     results = evaluate_predictor(lambda left, right: torch.full((left.shape[0], 1, *left.shape[-2:]), 5.0), ds)
-    columns = paper_columns(["synthetic"], dropout=True)
+    columns = eval_columns(cfg.eval.columns, dropout=True)
     summary = summarize(cfg, results, len(ds), tmp_path, None, columns)
     drops = sum(int(ds[i]["dropout"].sum()) for i in range(2))
     assert drops > 0 and summary["num_dropout_frames"] == drops

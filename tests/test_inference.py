@@ -217,7 +217,8 @@ class StateOracle(nn.Module):
                 assert state.iteration == 3 and state.trace == []
                 carried = int(used.sum())
         self.calls.append({"start": int(frames[0]) - 1, "len": t, "carried": carried})
-        states = [MemoryState(counts=code.clone(), iteration=3, extra={"usage": usage.clone()}, trace=[])]
+        states = [MemoryState(counts=code.clone(), iteration=3, extra={"usage": usage.clone()}, trace=[],
+                              extra_frame_axes={"usage": 1})]
         return SimpleNamespace(disparity=left[:, :, :1].clone(), memory_states=states * 3)
 
 
@@ -254,7 +255,8 @@ def test_carry_memory_states_reindexes_and_drops():
 
     g = torch.arange(5, 10) + 1  # old window holds global frames 5..9
     state = MemoryState(counts=(1000 * g[:, None] + g[None, :]).float()[None], iteration=4,
-                        extra={"usage": g.float()[None], "scalar": torch.ones(1)}, trace=None)
+                        extra={"usage": g.float()[None], "scalar": torch.ones(1)}, trace=None,
+                        extra_frame_axes={"usage": 1})
     (new,) = carry_memory_states([state], shift=3, frames=4)  # new window: frames 8..11
     assert new.counts.shape == (1, 4, 4) and new.iteration == 4 and new.trace is None
     assert new.counts[0, 0, 1] == 1000 * 9 + 10  # frame 8 read frame 9: now positions 0 and 1
@@ -262,9 +264,21 @@ def test_carry_memory_states_reindexes_and_drops():
     assert new.extra["usage"].tolist() == [[9.0, 10.0, 0.0, 0.0]]
     assert torch.equal(new.extra["scalar"], torch.ones(1))
     assert carry_memory_states(None, 3, 4) is None and carry_memory_states([], 3, 4) is None
-    bad = MemoryState(counts=state.counts, extra={"odd": torch.zeros(1, 3)})
+    bad = MemoryState(counts=state.counts, extra={"odd": torch.zeros(1, 3)}, extra_frame_axes={"odd": 1})
     with pytest.raises(ValueError, match="odd"):
-        carry_memory_states([bad], 1, 5)
+        carry_memory_states([bad], 1, 5)  # declared per frame, but 3 entries for 5 frames
+    undeclared = MemoryState(counts=state.counts, extra={"usage": torch.zeros(1, 5)})
+    with pytest.raises(ValueError, match="declares no frame axes"):
+        carry_memory_states([undeclared], 1, 5)
+
+
+def test_each_bank_selector_declares_the_frame_axes_of_its_statistics():
+    from ppmstereo.memory import RMemSelector, XMemSelector
+
+    for selector in (XMemSelector(2), RMemSelector(2)):
+        extra = selector.init_extra(1, 4, torch.device("cpu"))
+        assert set(extra) == set(selector.extra_frame_axes)
+        assert all(extra[k].dim() - 1 == axes for k, axes in selector.extra_frame_axes.items())
 
 
 def test_predict_clip_unpads_the_confidence_when_the_model_gives_one():

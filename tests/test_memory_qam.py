@@ -8,7 +8,7 @@ import torch
 from ppmstereo.memory.qam import (
     confidence_score,
     official_softmax_scale,
-    qam_scores,
+    build_qam,
     redundancy_official,
     redundancy_paper,
     similarity_official,
@@ -100,17 +100,21 @@ def test_score_hand_values_and_switches():
     conf = torch.tensor([0.2, 0.6])[None, :]  # S^c of the candidate frame m, same for every t
 
     def score(**kw):
-        return qam_scores(q, k, u, counts, pool=4, **kw)[0]
+        return build_qam(pool=4, **kw)(q, k, u, counts)[0]
 
     torch.testing.assert_close(score(), conf + red * sim)
-    torch.testing.assert_close(score(use_similarity=False), conf + red)
-    torch.testing.assert_close(score(use_redundancy=False), conf + sim)
-    torch.testing.assert_close(score(use_similarity=False, use_redundancy=False), conf.expand(2, 2))
+    torch.testing.assert_close(score(similarity="none"), conf + red)
+    torch.testing.assert_close(score(redundancy="none"), conf + sim)
+    torch.testing.assert_close(score(similarity="none", redundancy="none"), conf.expand(2, 2))
     torch.testing.assert_close(score(use_confidence=False), red * sim)
+    qam = build_qam(redundancy="none")
+    assert qam.redundancy is None and qam.similarity is not None  # the terms are chosen once
     with pytest.raises(ValueError, match="confidence"):
-        qam_scores(q, k, None, counts)
+        build_qam()(q, k, None, counts)
     with pytest.raises(ValueError, match=r"\(1, 2, 2\)"):
-        qam_scores(q, k, u, torch.zeros(1, 3, 3))
+        build_qam()(q, k, u, torch.zeros(1, 3, 3))
+    with pytest.raises(ValueError, match="memory.similarity must be one of paper, official, none"):
+        build_qam(similarity="cosine")
 
 
 def test_official_softmax_scale_constant():

@@ -95,7 +95,7 @@ def test_ppm_trace_matches_qam_top_k():
 
 def test_redundancy_rotates_picks():
     # With only the redundancy term, a frame picked at iteration n scores lower at n+1.
-    mem = make(k=1, use_confidence=False, use_similarity=False)
+    mem = make(k=1, use_confidence=False, similarity="none")
     _, state, _ = run(mem, t=3, iters=3)
     picks = torch.stack(state.trace, 0)[:, 0, 0, 0].tolist()  # batch 0, query 0
     assert sorted(picks) == [0, 1, 2]
@@ -184,7 +184,7 @@ def test_official_softmax_scale_and_mean_weights_run():
 
 @pytest.mark.parametrize("play", [True, False])
 def test_ppm_with_k_ge_t_and_no_weights_equals_full(play):
-    ppm = make("ppm", k=9, use_weights=False, play=play)
+    ppm = make("ppm", k=9, weights="none", play=play)
     full = make("full", play=play)
     full.load_state_dict(ppm.state_dict())
     (a,), _, _ = run(ppm, t=4)

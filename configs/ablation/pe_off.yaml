@@ -1,4 +1,4 @@
 # Table 5, play: no temporal position encoding (score weights kept).
 model:
   memory:
-    use_pe: false
+    pe: none

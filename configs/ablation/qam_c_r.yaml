@@ -1,4 +1,4 @@
 # Table 4, QAM terms: confidence + redundancy (S = S^c + R), no similarity.
 model:
   memory:
-    use_similarity: false
+    similarity: none

@@ -1,4 +1,4 @@
 # Table 4, QAM terms: confidence + similarity, no redundancy regulariser.
 model:
   memory:
-    use_redundancy: false
+    redundancy: none

@@ -2,4 +2,4 @@
 model:
   memory:
     use_confidence: false
-    use_redundancy: false
+    redundancy: none

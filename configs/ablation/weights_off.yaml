@@ -1,4 +1,4 @@
 # Table 5, play: no score weights on the keys (temporal PE kept).
 model:
   memory:
-    use_weights: false
+    weights: none

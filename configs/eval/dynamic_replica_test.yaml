@@ -9,6 +9,7 @@ eval:
   kernel_size: 20
   iters: 20
   amp: none
+  columns: [epe, bad_1px, tepe, temp_bad_1px, temp_bad_3px]   # the paper's Dynamic Replica table
 data:
   test:
     - {name: dynamic_replica, split: test, sample_len: -1, first_n_frames: 150}

@@ -7,6 +7,7 @@ eval:
   name: sintel_clean
   kernel_size: 20
   iters: 20
+  columns: [epe, bad_3px, tepe, temp_bad_1px, temp_bad_3px]   # the paper's Sintel table
 data:
   test:
     - {name: sintel, split: test, sample_len: -1, passes: [clean]}

@@ -11,6 +11,8 @@ eval:
   # tiny model took 20 s per 24-frame test clip on 2 CPU cores, over 5 minutes for the split.
   # The real-data presets keep N = 20; eval.iters=20 gives the paper's count here too.
   iters: 8
+  # both δ columns, and the EPE on the frames degraded on purpose (defocus + noise)
+  columns: [epe, epe_degraded, bad_1px, bad_3px, tepe, temp_bad_1px, temp_bad_3px]
 data:
   test:
     - {name: synthetic, split: test, sample_len: -1}

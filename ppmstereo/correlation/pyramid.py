@@ -34,8 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-CORR_IMPLS = ("reg", "alt")
-CORR_POOLS = ("floor", "ceil")
+from ppmstereo.choices import CORR_IMPLS, CORR_POOLS  # noqa: E402,F401  (one table of every config choice)
 
 
 def _pool_w(x: Tensor, ceil: bool) -> Tensor:

@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
@@ -132,7 +133,31 @@ def run(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
         return _run(args)
 
 
+@dataclass
+class _Job:
+    """Everything the demo decided before predicting: input, model, sizes, calibration, output."""
+
+    source: StereoSource
+    gt: Optional[np.ndarray]  # the built-in clip's exact disparity (T, H, W), else None
+    device: torch.device
+    ckpt: Path
+    model: torch.nn.Module
+    origin: Any
+    iters: int
+    proc: tuple[int, int]
+    calib: Any
+    out: Path
+
+
 def _run(args: argparse.Namespace) -> dict[str, Any]:
+    job = _prepare(args)
+    exporter, errors, seconds = _predict(job, args)
+    return _write_outputs(job, args, exporter, errors, seconds)
+
+
+def _prepare(args: argparse.Namespace) -> _Job:
+    """Check the arguments and the input (before the slower model load), load the model, and
+    choose the iterations, processing size, calibration and output directory."""
     if args.save_ply and not args.calib:
         raise DemoError("--save-ply needs --calib FILE (intrinsics and baseline)")
     source = _source(args)  # input errors before the (slower) model load
@@ -142,8 +167,7 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     ckpt = Path(args.checkpoint) if args.checkpoint else newest_checkpoint(args.runs_dir)
     model, cfg, origin = load_model(ckpt, device)
     _say(f"checkpoint: {ckpt} ({origin.describe()})")
-    synthetic_only = origin.synthetic_only
-    if synthetic_only:
+    if origin.synthetic_only:
         _say(SYNTHETIC_NOTE.format(path=ckpt))
     gt = None
     if source is None:
@@ -153,7 +177,6 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     if iters < 1:
         raise DemoError(f"--iters must be >= 1, got {iters}")
     height, width = source.size
-    proc = processing_size(height, width, args.max_res)
     calib = None
     if args.calib:
         calib, calib_warnings = read_calibration(args.calib)
@@ -167,22 +190,38 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out) if args.out else Path(args.runs_dir) / "demo" / source.name
     out.mkdir(parents=True, exist_ok=True)
     clear_previous_outputs(out)
-    _say(f"{source.num_frames} frames of {width}x{height}" + (f", processed at {proc[1]}x{proc[0]}" if proc != (height, width) else "")
-         + f"; {args.mode}, window {args.window}, N={iters}, {device}, amp {args.amp} -> {out}")
-    exporter = Exporter(out, args.disp_format, calib, args.save_ply, args.max_depth, args.min_confidence)
-    errors = []
+    return _Job(source, gt, device, ckpt, model, origin, iters, processing_size(height, width, args.max_res),
+                calib, out)
+
+
+def _predict(job: _Job, args: argparse.Namespace) -> tuple[Exporter, list[float], float]:
+    """Predict every frame and hand it to the exporter as it comes; returns the exporter, the
+    per-frame EPE against the built-in clip's ground truth (empty otherwise) and the seconds."""
+    height, width = job.source.size
+    proc = job.proc
+    _say(f"{job.source.num_frames} frames of {width}x{height}"
+         + (f", processed at {proc[1]}x{proc[0]}" if proc != (height, width) else "")
+         + f"; {args.mode}, window {args.window}, N={job.iters}, {job.device}, amp {args.amp} -> {job.out}")
+    exporter = Exporter(job.out, args.disp_format, job.calib, args.save_ply, args.max_depth, args.min_confidence)
+    errors: list[float] = []
     t0 = time.perf_counter()
-    bar = tqdm(total=source.num_frames, unit="frame", desc=args.mode, disable=args.no_progress, file=sys.stderr)
+    bar = tqdm(total=job.source.num_frames, unit="frame", desc=args.mode, disable=args.no_progress, file=sys.stderr)
     try:
-        for pred in predict_video(model, source, mode=args.mode, window=args.window, stride=args.window_stride,
-                                  iters=iters, amp=args.amp, max_res=args.max_res):
+        for pred in predict_video(job.model, job.source, mode=args.mode, window=args.window,
+                                  stride=args.window_stride, iters=job.iters, amp=args.amp, max_res=args.max_res):
             exporter.add(pred)
-            if gt is not None:
-                errors.append(float(np.abs(pred.disparity - gt[pred.frame.source_index]).mean()))
+            if job.gt is not None:
+                errors.append(float(np.abs(pred.disparity - job.gt[pred.frame.source_index]).mean()))
             bar.update(1)
     finally:
         bar.close()
-    seconds = time.perf_counter() - t0
+    return exporter, errors, time.perf_counter() - t0
+
+
+def _write_outputs(job: _Job, args: argparse.Namespace, exporter: Exporter, errors: list[float],
+                   seconds: float) -> dict[str, Any]:
+    """The side-by-side video and ``meta.json``; returns the meta as written."""
+    source, out = job.source, job.out
     if args.min_confidence is not None and not exporter.has_confidence:
         _say("warning: the model gives no confidence at inference; --min-confidence was not applied")
     frames_done = len(exporter.frames)
@@ -195,10 +234,11 @@ def _run(args: argparse.Namespace) -> dict[str, Any]:
         "input": {"name": source.name, "left": source.left_reader.name,
                   "right": None if source.right_reader is None else source.right_reader.name,
                   "side_by_side": source.side_by_side, "start": source.start, "stride": source.stride,
-                  "size": [height, width], "processed_size": list(proc)},
-        "checkpoint": str(ckpt), "weights": origin.describe(), "trained_only_on_synthetic": synthetic_only,
-        "mode": args.mode, "window": args.window, "window_stride": args.window_stride, "iters": iters,
-        "amp": args.amp, "device": str(device), "seconds": seconds,
+                  "size": list(source.size), "processed_size": list(job.proc)},
+        "checkpoint": str(job.ckpt), "weights": job.origin.describe(),
+        "trained_only_on_synthetic": job.origin.synthetic_only,
+        "mode": args.mode, "window": args.window, "window_stride": args.window_stride, "iters": job.iters,
+        "amp": args.amp, "device": str(job.device), "seconds": seconds,
         "frames_per_second": frames_done / seconds if seconds > 0 else None, "video_frames": video_frames,
         "conventions": "disparity in pixels of the input resolution, of the left view, positive "
                        "(left x matches right x - d); depth in metres; rectified input",

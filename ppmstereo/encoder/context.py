@@ -22,7 +22,7 @@ from torch import Tensor, nn
 
 from ppmstereo.encoder.residual import make_norm, residual_stage
 
-CONTEXT_KINDS = ("split", "cnn", "convnext_v2_fpn")
+from ppmstereo.choices import CONTEXT_KINDS  # noqa: E402,F401  (one table of every config choice)
 
 
 def split_context(feature: Tensor, extra: Optional[Tensor], hidden_dim: int) -> tuple[Tensor, Tensor]:

@@ -117,11 +117,15 @@ class ConvNeXtFPNContext(nn.Module):
     Args:
         backbone: a :class:`ConvNeXtV2` (frozen here; weights from a local file or a checkpoint).
         out_channels: channels of each map (hidden + context = 256 as released).
+        pretrained: whether the backbone's weights were loaded. A frozen backbone that was not
+            cannot learn: training refuses to start from it (``frozen_weights_missing``), while
+            evaluation fills it from a (converted) checkpoint.
     """
 
-    def __init__(self, backbone: ConvNeXtV2, out_channels: int) -> None:
+    def __init__(self, backbone: ConvNeXtV2, out_channels: int, pretrained: bool = False) -> None:
         super().__init__()
         self.convnext = backbone.requires_grad_(False)
+        self.pretrained = pretrained
         d4, d8, d16, d32 = backbone.dims
         c = out_channels
         self.upconv_16 = _upconv(d32, c)
@@ -131,6 +135,14 @@ class ConvNeXtFPNContext(nn.Module):
         self.decode_8x = _decode(c + d8, c)
         self.decode_4x = _decode(c + d4, c)
         self.out_channels = c
+
+    def frozen_weights_missing(self) -> Optional[str]:
+        """How to supply the frozen backbone's weights, or None when they were loaded."""
+        if self.pretrained:
+            return None
+        return ("the frozen ConvNeXt-V2-Tiny context backbone has no pretrained weights: set "
+                "model.context.weights=/path/to/convnextv2_tiny.pt (a local file; nothing is downloaded), "
+                "or train.init_weights=<converted checkpoint>, or use model.context.kind=cnn|split")
 
     def train(self, mode: bool = True) -> "ConvNeXtFPNContext":
         super().train(mode)
@@ -177,4 +189,4 @@ def build_convnext_context(weights: Optional[str], out_channels: int) -> ConvNeX
         if not Path(weights).is_file():
             raise FileNotFoundError(f"ConvNeXt-V2 weights not found: {weights} (model.context.weights)")
         load_convnext_weights(backbone, weights)
-    return ConvNeXtFPNContext(backbone, out_channels)
+    return ConvNeXtFPNContext(backbone, out_channels, pretrained=bool(weights))

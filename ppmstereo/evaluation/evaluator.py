@@ -26,15 +26,16 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from ppmstereo.choices import check_choices
 from ppmstereo.data.base import FRAME_FLAGS
 from ppmstereo.errors import UserError
 from ppmstereo.runtime import computes_on_cpu, newest_checkpoint, resolve_device
 from ppmstereo.evaluation.inference import (
     Predictor,
-    WINDOW_MODES,
     resolve_stride,
     streaming_inference,
     windowed_inference,
+    windowed_inference_with_states,
 )
 from ppmstereo.evaluation.metrics import (
     DEGRADED_EPE_PREFIX,
@@ -42,7 +43,6 @@ from ppmstereo.evaluation.metrics import (
     DROPOUT_TEPE_PREFIX,
     EPE_PREFIX,
     TEPE_ABS_PREFIX,
-    TEPE_MODES,
     TEPE_PREFIX,
     aggregate,
     bad_key,
@@ -55,9 +55,8 @@ from ppmstereo.evaluation.metrics import (
 from ppmstereo.evaluation.sgbm import SGBMBaseline
 from ppmstereo.runtime import flush_denormals
 
-METHODS = ("model", "sgbm", "sgbm_plain", "zero")
+from ppmstereo.choices import METHODS  # noqa: E402  (one table of every config choice)
 BASELINES = ("sgbm", "sgbm_plain")
-INFERENCE_MODES = ("windowed", "streaming")
 METHOD_LABELS = {
     "model": "model",  # a checkpoint's own label comes from ppmstereo.model_loading.checkpoint_label
     "sgbm": "SGBM (fair)",
@@ -126,10 +125,12 @@ class MemoryStatsPredictor:
 
     def __call__(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
         ev = self.ev
-        return windowed_inference(
+        disp, windows = windowed_inference_with_states(
             self.model, left, right, kernel_size=ev.kernel_size, stride=ev.stride, iters=ev.iters,
-            amp=ev.amp, memory_stats=self._windows, windows=ev.windows,
+            amp=ev.amp, windows=ev.windows,
         )
+        self._windows += windows
+        return disp
 
     def pop_memory(self) -> dict[str, dict[str, float]]:
         from ppmstereo.memory.stats import mean_summaries, summarize_states
@@ -142,18 +143,12 @@ class MemoryStatsPredictor:
 def validate_eval_config(cfg: DictConfig) -> None:
     """Reject impossible eval settings up front, with one-line messages."""
     ev = cfg.eval
-    if ev.method not in METHODS:
-        raise UserError(f"eval.method must be one of {METHODS}, got {ev.method!r}")
-    if ev.tepe not in TEPE_MODES:
-        raise UserError(f"eval.tepe must be one of {TEPE_MODES}, got {ev.tepe!r}")
-    if ev.inference not in INFERENCE_MODES:
-        raise UserError(f"eval.inference must be one of {INFERENCE_MODES}, got {ev.inference!r}")
-    if ev.amp not in ("none", "bf16", "fp16"):
-        raise UserError(f"eval.amp must be none, bf16 or fp16, got {ev.amp!r}")
+    try:  # a config from load_config passed this already; one merged by hand may not have
+        check_choices({"eval": ev})
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     if ev.iters < 1:
         raise UserError(f"eval.iters must be >= 1, got {ev.iters}")
-    if ev.windows not in WINDOW_MODES:
-        raise UserError(f"eval.windows must be one of {WINDOW_MODES}, got {ev.windows!r}")
     try:
         resolve_stride(ev.kernel_size, ev.stride)
     except ValueError as exc:
@@ -329,32 +324,36 @@ def _safe_name(name: str) -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def paper_columns(dataset_names: Sequence[str], tepe: str = "signed", dropout: bool = False) -> list[tuple[str, str]]:
-    """``(label, key)`` columns: EPE always, then the paper's (docs/protocol.md).
+#: Table columns by name (``eval.columns``): label and metric key. The temporal ones follow
+#: ``eval.tepe`` (the magnitude-only variant is tagged ``|·|``, ``both`` shows both groups).
+COLUMNS: dict[str, tuple[str, str]] = {
+    "epe": ("EPE", f"{EPE_PREFIX}_mean"),
+    "epe_degraded": ("EPE deg.", f"{DEGRADED_EPE_PREFIX}_mean"),  # synthetic frames degraded on purpose
+    "bad_1px": ("δ1px", bad_key(EPE_PREFIX, 1.0)),
+    "bad_3px": ("δ3px", bad_key(EPE_PREFIX, 3.0)),
+    "tepe": ("TEPE", "{prefix}_mean"),
+    "temp_bad_1px": ("δt1px", "{prefix}_bad_1px"),
+    "temp_bad_3px": ("δt3px", "{prefix}_bad_3px"),
+}
+TEMPORAL_COLUMNS = ("tepe", "temp_bad_1px", "temp_bad_3px")
+#: added after the spatial columns when the data has dropout frames (the dropout probe)
+DROPOUT_COLUMNS = [("EPE drop.", f"{DROPOUT_EPE_PREFIX}_mean"), ("TEPE drop.", f"{DROPOUT_TEPE_PREFIX}_mean")]
 
-    ``dropout``: add the dropout probe's EPE and TEPE on its frames without stereo signal.
 
-    Sintel shows δ3px, Dynamic Replica δ1px, anything else (synthetic, mixtures) both; then
-    TEPE, δt1px, δt3px (the magnitude-only variant for ``tepe="abs"``, both for ``"both"``).
-    """
-    names = set(dataset_names)
-    cols = [("EPE", f"{EPE_PREFIX}_mean")]
-    if "synthetic" in names:  # the synthetic frames degraded on purpose (defocus + noise)
-        cols.append(("EPE deg.", f"{DEGRADED_EPE_PREFIX}_mean"))
-    if dropout:  # the probe's frames without stereo signal
-        cols += [("EPE drop.", f"{DROPOUT_EPE_PREFIX}_mean"), ("TEPE drop.", f"{DROPOUT_TEPE_PREFIX}_mean")]
-    if names != {"sintel"}:
-        cols.append(("δ1px", bad_key(EPE_PREFIX, 1.0)))
-    if names != {"dynamic_replica"}:
-        cols.append(("δ3px", bad_key(EPE_PREFIX, 3.0)))
-    prefixes = {"signed": [("", TEPE_PREFIX)], "abs": [("|·|", TEPE_ABS_PREFIX)]}
-    prefixes["both"] = prefixes["signed"] + prefixes["abs"]
-    for tag, prefix in prefixes[tepe]:
-        cols += [
-            (f"TEPE{tag}", f"{prefix}_mean"),
-            (f"δt1px{tag}", bad_key(prefix, 1.0)),
-            (f"δt3px{tag}", bad_key(prefix, 3.0)),
-        ]
+def eval_columns(names: Sequence[str], tepe: str = "signed", dropout: bool = False) -> list[tuple[str, str]]:
+    """``(label, key)`` columns of ``eval.columns`` (each eval preset lists the paper's columns for
+    its data: Sintel δ3px, Dynamic Replica δ1px; docs/protocol.md): the spatial ones in their
+    order, the dropout probe's when ``dropout``, then the temporal ones per ``eval.tepe`` mode."""
+    unknown = [n for n in names if n not in COLUMNS]
+    if unknown:
+        raise ValueError(f"eval.columns: unknown {unknown}; choose from {sorted(COLUMNS)}")
+    cols = [COLUMNS[n] for n in names if n not in TEMPORAL_COLUMNS]
+    cols += DROPOUT_COLUMNS if dropout else []
+    groups = {"signed": [("", TEPE_PREFIX)], "abs": [("|·|", TEPE_ABS_PREFIX)]}
+    groups["both"] = groups["signed"] + groups["abs"]
+    for tag, prefix in groups[tepe]:
+        cols += [(label + tag, key.format(prefix=prefix)) for n in names if n in TEMPORAL_COLUMNS
+                 for label, key in [COLUMNS[n]]]
     return cols
 
 
@@ -456,7 +455,7 @@ def _run_evaluation(cfg: DictConfig, dataset: Any) -> dict[str, Any]:
         abs_disparity=ev.abs_disparity and ev.method == "model",
     )
     dropout = any(r.flag_frames.get("dropout") for r in results)
-    columns = paper_columns([s.name for s in cfg.data.test], ev.tepe, dropout)
+    columns = eval_columns(ev.columns, ev.tepe, dropout)
     summary = summarize(cfg, results, len(dataset), out_dir, checkpoint, columns)
     report = format_report(summary, results, columns)
     print(report)
@@ -628,7 +627,7 @@ def evaluate_with_baselines(cfg: DictConfig) -> dict[str, Any]:
             cfg, {"eval.method": method, "eval.output_dir": str(model_dir / "baselines" / method)}
         )
         out[method] = run_evaluation(sub, dataset)
-    columns = paper_columns([s.name for s in cfg.data.test], cfg.eval.tepe, "num_dropout_frames" in out["model"])
+    columns = eval_columns(cfg.eval.columns, cfg.eval.tepe, "num_dropout_frames" in out["model"])
     out["comparison"] = format_comparison(out, columns)
     print(out["comparison"])
     write_comparison(model_dir, out)
@@ -667,7 +666,8 @@ __all__ = [
     "format_comparison",
     "format_report",
     "markdown_table",
-    "paper_columns",
+    "COLUMNS",
+    "eval_columns",
     "resolve_checkpoint",
     "run_evaluation",
     "sequence_name",

@@ -12,7 +12,7 @@ lazily (``scripts/demo.py``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Callable, Optional, Sequence
 
 import torch
@@ -93,7 +93,7 @@ def resolve_stride(kernel_size: int, stride: Optional[int]) -> int:
     return stride
 
 
-WINDOW_MODES = ("released", "single_at_kernel")
+from ppmstereo.choices import WINDOW_MODES  # noqa: E402,F401  (one table of every config choice)
 
 
 def window_plan(
@@ -257,7 +257,6 @@ def windowed_inference(
     stride: Optional[int] = None,
     iters: int = 20,
     amp: str = "none",
-    memory_stats: Optional[list] = None,
     windows: str = "released",
 ) -> Tensor:
     """Disparity of a whole stereo video through overlapping windows (docs/protocol.md).
@@ -273,32 +272,49 @@ def windowed_inference(
         kernel_size, stride: window length and step (``stride=None`` means ``kernel_size // 2``).
         iters: refinement iterations (N = 20 at test time).
         amp: ``"none"`` (fp32), ``"bf16"`` or ``"fp16"`` (CUDA only) autocast.
-        memory_stats: a list to collect the memory's read-out diagnostics in: each
-            window runs with fresh states that record them (same predictions) and appends
-            ``(window, final memory states)``. None (default): nothing is recorded.
         windows: :func:`window_plan`'s ``mode`` (``released``: as the released code).
 
     Returns:
         ``(T, 1, H, W)`` float32 on ``left``'s device, one prediction per input frame.
     """
+    return _windowed(model, left, right, kernel_size, stride, iters, amp, windows, record=False)[0]
+
+
+def windowed_inference_with_states(
+    model: nn.Module,
+    left: Tensor,
+    right: Tensor,
+    kernel_size: int = 20,
+    stride: Optional[int] = None,
+    iters: int = 20,
+    amp: str = "none",
+    windows: str = "released",
+) -> tuple[Tensor, list[tuple[Window, list[Any]]]]:
+    """:func:`windowed_inference` that also returns what the memory did: each window runs with
+    fresh states that record the read-out diagnostics (``model.init_memory_states(stats=True)``;
+    the predictions are the same) and comes back as ``(window, final memory states)``."""
+    return _windowed(model, left, right, kernel_size, stride, iters, amp, windows, record=True)
+
+
+def _windowed(model: nn.Module, left: Tensor, right: Tensor, kernel_size: int, stride: Optional[int],
+              iters: int, amp: str, windows: str, record: bool) -> tuple[Tensor, list[tuple[Window, list[Any]]]]:
     check_video_pair(left, right)
     num_frames, _, height, width = left.shape
     device = _model_device(model, left.device)
     model.eval()
     out = torch.empty(num_frames, 1, height, width, dtype=torch.float32, device=left.device)
-    memories = getattr(model, "memories", None) if memory_stats is not None else None
+    record = record and hasattr(model, "init_memory_states")
+    states: list[tuple[Window, list[Any]]] = []
     with torch.no_grad():
         for win in window_plan(num_frames, kernel_size, stride, windows):
-            kwargs = {}
-            if memories is not None:
-                kwargs["memory_states"] = [m.init_state(1, win.end - win.start, device, stats=True) for m in memories]
+            kwargs = {"memory_states": model.init_memory_states(1, win.end - win.start, device, stats=True)} if record else {}
             disp, res = _run_clip(
                 model, left[win.start : win.end], right[win.start : win.end], iters, amp, device, **kwargs
             )
             out[win.keep_start : win.keep_end] = disp[win.keep_start - win.start : win.keep_end - win.start]
-            if memories is not None:
-                memory_stats.append((win, list(getattr(res, "memory_states", None) or [])))
-    return out
+            if record:
+                states.append((win, list(getattr(res, "memory_states", None) or [])))
+    return out, states
 
 
 def streaming_plan(num_frames: int, kernel_size: int = 20, stride: Optional[int] = None) -> list[Window]:
@@ -331,81 +347,14 @@ def streaming_plan(num_frames: int, kernel_size: int = 20, stride: Optional[int]
     return windows
 
 
-def _shift_frames(x: Tensor, dims: int, shift: int, frames: int) -> Tensor:
-    """Re-index the ``dims`` frame axes after the batch axis of ``x`` ``(B, T_old, [T_old,] ...)``.
-
-    Position ``p`` of the new window is the frame at old position ``p + shift``; positions whose
-    frame the old window did not hold get zeros.
-    """
-    old = x.shape[1]
-    out = x.new_zeros(x.shape[0], *([frames] * dims), *x.shape[1 + dims :])
-    n = max(0, min(old - shift, frames))
-    if n > 0:
-        src = (slice(None),) + (slice(shift, shift + n),) * dims
-        dst = (slice(None),) + (slice(0, n),) * dims
-        out[dst] = x[src]
-    return out
-
-
 def carry_memory_states(
     states: Optional[Sequence[Any]], shift: int, frames: int
 ) -> Optional[list[Any]]:
-    """Fit the memory states of one window to the next window of the same video.
-
-    A :class:`~ppmstereo.memory.MemoryState` indexes frames by their position in its window:
-    ``counts[b, t, m]`` is how often frame ``m`` was picked for query frame ``t``, and the
-    bank statistics in ``extra`` are ``(B, T)`` per frame. The next window starts ``shift``
-    frames later, so its position ``p`` holds the old window's frame ``p + shift``. This moves
-    every entry to the position of the frame it came from, drops the entries about frames that
-    left the window, and starts the new frames at zero (as a fresh state would). The read-out
-    counter ``iteration`` is kept; the trace and the diagnostics (``stats``) are per window and
-    restart (empty if they were on).
-
-    Args:
-        states: the previous window's states (one per scale), or None.
-        shift: ``start_new - start_old`` (>= 0).
-        frames: number of frames of the next window.
-
-    Returns:
-        One state per input state with ``counts`` ``(B, frames, frames)`` and per-frame extras
-        ``(B, frames)``; None when ``states`` is None or empty.
-
-    Raises:
-        ValueError: for a negative shift, or an ``extra`` tensor that is not ``(B, T)``,
-            ``(B, T, T)`` or ``(B,)`` (its frame axes would be unknown), naming the key.
-    """
+    """Every scale's state fitted to the next window (:meth:`~ppmstereo.memory.MemoryState.carried`),
+    or None when ``states`` is None or empty. ``shift = start_new - start_old``."""
     if not states:
         return None
-    if shift < 0 or frames < 1:
-        raise ValueError(f"need shift >= 0 and frames >= 1, got shift={shift}, frames={frames}")
-    carried = []
-    for state in states:
-        counts = state.counts
-        old = counts.shape[1]
-        if counts.dim() != 3 or counts.shape[2] != old:
-            raise ValueError(f"memory state counts must be (B, T, T), got {tuple(counts.shape)}")
-        extra = {}
-        for key, value in state.extra.items():
-            if not isinstance(value, Tensor) or value.dim() == 1:
-                extra[key] = value  # not indexed by frame
-            elif value.dim() == 2 and value.shape[1] == old:
-                extra[key] = _shift_frames(value, 1, shift, frames)
-            elif value.dim() == 3 and value.shape[1:] == (old, old):
-                extra[key] = _shift_frames(value, 2, shift, frames)
-            else:
-                raise ValueError(
-                    f"memory state extra[{key!r}] has shape {tuple(value.shape)}; cannot carry it "
-                    f"to the next window (expected (B, {old}) or (B, {old}, {old}) per frame)"
-                )
-        fresh = {"stats": []} if getattr(state, "stats", None) is not None else {}
-        carried.append(replace(
-            state,
-            counts=_shift_frames(counts, 2, shift, frames),
-            extra=extra,
-            trace=None if state.trace is None else [],
-            **fresh,
-        ))
-    return carried
+    return [state.carried(shift, frames) for state in states]
 
 
 def streaming_inference(
@@ -460,6 +409,7 @@ __all__ = [
     "Predictor",
     "Window",
     "carry_memory_states",
+    "windowed_inference_with_states",
     "check_video_pair",
     "predict_clip",
     "resolve_stride",

@@ -34,7 +34,7 @@ TEPE_ABS_PREFIX = "disp_temp_abs_epe"
 DEGRADED_EPE_PREFIX = "disp_epe_degraded"  # EPE over the degraded frames only (synthetic)
 DROPOUT_EPE_PREFIX = "disp_epe_dropout"  # EPE over the frames without stereo signal (the probe)
 DROPOUT_TEPE_PREFIX = "disp_temp_epe_dropout"  # TEPE over the frame pairs that contain one
-TEPE_MODES = ("signed", "abs", "both")
+from ppmstereo.choices import TEPE_MODES  # noqa: E402,F401  (one table of every config choice)
 
 
 def bad_key(prefix: str, threshold: float) -> str:

@@ -25,38 +25,37 @@ from typing import Any
 
 from .bank import FrameBank, LatestSelector, MemFlowSelector, RMemSelector, XMemSelector
 from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selection
-from .play import WEIGHT_MODES, LearnedTemporalPE, SinusoidTemporalPE
+from .play import LearnedTemporalPE, SinusoidTemporalPE
 from .policies import FullSelector, PPMSelector, RandomSelector
-from .qam import REDUNDANCIES, SIMILARITIES, official_softmax_scale
+from .qam import build_qam, official_softmax_scale
 from .readout import QK_INITS, READOUT_DTYPES, V_INITS, AttentionMemory, NoMemory, attend, init_qk, init_v
 
-POLICIES = ("none", "full", "memflow", "latest", "random", "xmem", "rmem", "ppm")
-PE_KINDS = ("learned", "sinusoid")
-SOFTMAX_SCALES = ("sqrt", "official")
+from ppmstereo.choices import (  # noqa: F401  (re-exported)
+    PE_KINDS,
+    POLICIES,
+    REDUNDANCIES,
+    SIMILARITIES,
+    SOFTMAX_SCALES,
+    WEIGHT_MODES,
+    check_choices,
+)
 
 
-def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise ValueError(f"memory.{name} must be one of {choices}, got {value!r}")
-    return value
+def _checked(cfg: Any) -> Any:
+    """``cfg`` (a ``model.memory`` node) after the one check of its choice keys (a config from
+    :func:`ppmstereo.config.load_config` passed it already; a hand-made node is checked here)."""
+    check_choices({"model": {"memory": cfg}})
+    return cfg
 
 
 def build_selector(cfg: Any) -> FrameSelector:
     """The frame selector of ``cfg.policy`` (any policy but ``none``)."""
-    policy = _choice("policy", cfg.policy, POLICIES)
+    policy = _checked(cfg).policy
     if cfg.k < 1:
         raise ValueError(f"memory.k must be >= 1, got {cfg.k}")
     if policy == "ppm":
-        return PPMSelector(
-            cfg.k,
-            pick=cfg.pick,
-            use_confidence=cfg.use_confidence,
-            use_similarity=cfg.use_similarity,
-            use_redundancy=cfg.use_redundancy,
-            similarity=_choice("similarity", cfg.similarity, SIMILARITIES),
-            redundancy=_choice("redundancy", cfg.redundancy, REDUNDANCIES),
-            pool=cfg.pool_size,
-        )
+        qam = build_qam(cfg.similarity, cfg.redundancy, cfg.use_confidence, cfg.pool_size)
+        return PPMSelector(cfg.k, pick=cfg.pick, qam=qam)
     if policy == "full":
         return FullSelector()
     if policy == "random":
@@ -81,20 +80,16 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
         value_dim: channels of F_cost (values and output).
         with_values: ``policy: none`` only: keep the value projection (for a confidence head).
     """
-    policy = _choice("policy", cfg.policy, POLICIES)
-    if policy == "none":
-        return NoMemory(context_dim, value_dim, with_values=with_values, v_init=_choice("v_init", cfg.v_init, V_INITS))
+    if _checked(cfg).policy == "none":
+        return NoMemory(context_dim, value_dim, with_values=with_values, v_init=cfg.v_init)
     selector = build_selector(cfg)
-    pe = None
-    if cfg.play and cfg.use_pe:
-        kind = _choice("pe", cfg.pe, PE_KINDS)
-        pe = (LearnedTemporalPE(cfg.pe_frames, cfg.qk_dim, cfg.pe_init_std) if kind == "learned"
-              else SinusoidTemporalPE(cfg.qk_dim))
-    weight_mode = None
-    if cfg.play and cfg.use_weights:
-        weight_mode = _choice("weights", cfg.weights, WEIGHT_MODES)
-    scale_kind = _choice("softmax_scale", cfg.softmax_scale, SOFTMAX_SCALES)
-    scale = None if scale_kind == "sqrt" else official_softmax_scale(cfg.qk_dim)
+    pe = None  # play's temporal position encoding P (paper §3.6), off with play or pe: none
+    if cfg.play and cfg.pe == "learned":
+        pe = LearnedTemporalPE(cfg.pe_frames, cfg.qk_dim, cfg.pe_init_std)
+    elif cfg.play and cfg.pe == "sinusoid":
+        pe = SinusoidTemporalPE(cfg.qk_dim)
+    weight_mode = cfg.weights if cfg.play and cfg.weights != "none" else None
+    scale = None if cfg.softmax_scale == "sqrt" else official_softmax_scale(cfg.qk_dim)
     return AttentionMemory(
         context_dim=context_dim,
         value_dim=value_dim,
@@ -103,10 +98,10 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
         pe=pe,
         weight_mode=weight_mode,
         softmax_scale=scale,
-        qk_init=_choice("qk_init", cfg.qk_init, QK_INITS),
+        qk_init=cfg.qk_init,
         qk_init_gain=cfg.qk_init_gain,
-        v_init=_choice("v_init", cfg.v_init, V_INITS),
-        readout_dtype=_choice("readout_dtype", cfg.readout_dtype, READOUT_DTYPES),
+        v_init=cfg.v_init,
+        readout_dtype=cfg.readout_dtype,
     )
 
 

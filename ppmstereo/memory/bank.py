@@ -185,6 +185,8 @@ class XMemSelector(BankSelector):
             raise ValueError(f"k must be >= 1, got {k}")
         self.capacity = k
 
+    extra_frame_axes = {"usage_sum": 1, "reads": 1}
+
     def init_extra(self, batch: int, frames: int, device: torch.device) -> dict[str, Tensor]:
         zeros = torch.zeros(batch, frames, device=device)
         return {"usage_sum": zeros, "reads": zeros.clone()}
@@ -221,6 +223,8 @@ class RMemSelector(BankSelector):
         self.ema = ema
         self.ucb_c = ucb_c
         self.ucb_offset = ucb_offset
+
+    extra_frame_axes = {"relevance": 1, "reads": 1}
 
     def init_extra(self, batch: int, frames: int, device: torch.device) -> dict[str, Tensor]:
         zeros = torch.zeros(batch, frames, device=device)

@@ -24,7 +24,7 @@ bank-style ones); the projections, play and attention read-out are shared
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Optional
 
 import torch
@@ -61,6 +61,9 @@ class MemoryState:
             off, nothing is computed. Policies without a read-out (``none``) add nothing.
         stats_queries: query positions per frame whose attention rows the diagnostics compute
             exactly (an evenly spaced subsample).
+        extra_frame_axes: for each ``extra`` tensor, how many of its axes after the batch axis
+            index frames of the window (1: ``(B, T)``, 2: ``(B, T, T)``; absent or 0: not per
+            frame); the selector declares them (:attr:`FrameSelector.extra_frame_axes`).
     """
 
     counts: Tensor
@@ -69,6 +72,61 @@ class MemoryState:
     trace: Optional[list[Tensor]] = None
     stats: Optional[list[Any]] = None
     stats_queries: int = 256
+    extra_frame_axes: dict[str, int] = field(default_factory=dict)
+
+    def carried(self, shift: int, frames: int) -> "MemoryState":
+        """This state fitted to the next window of the same video (streaming inference).
+
+        The state indexes frames by their position in its window: ``counts[b, t, m]`` is how
+        often frame ``m`` was picked for query frame ``t``, and the per-frame extras follow
+        :attr:`extra_frame_axes`. The next window starts ``shift`` frames later, so its position
+        ``p`` holds this window's frame ``p + shift``: every entry moves to the position of its
+        frame, entries about frames that left are dropped, new frames start at zero (as in a
+        fresh state). ``iteration`` is kept; the trace and the diagnostics are per window and
+        restart (empty if they were on).
+
+        Raises:
+            ValueError: for a negative shift, ``counts`` that are not ``(B, T, T)``, or an extra
+                whose shape does not match its declared frame axes (naming the key).
+        """
+        if shift < 0 or frames < 1:
+            raise ValueError(f"need shift >= 0 and frames >= 1, got shift={shift}, frames={frames}")
+        old = self.counts.shape[1]
+        if self.counts.dim() != 3 or self.counts.shape[2] != old:
+            raise ValueError(f"memory state counts must be (B, T, T), got {tuple(self.counts.shape)}")
+        extra = {}
+        for key, value in self.extra.items():
+            axes = self.extra_frame_axes.get(key, 0)
+            if not isinstance(value, Tensor) or axes == 0:
+                if isinstance(value, Tensor) and value.dim() > 1 and old in value.shape[1:]:
+                    raise ValueError(f"memory state extra[{key!r}] {tuple(value.shape)} looks per frame but "
+                                     "its selector declares no frame axes (FrameSelector.extra_frame_axes)")
+                extra[key] = value
+            elif tuple(value.shape[1:1 + axes]) != (old,) * axes:
+                raise ValueError(f"memory state extra[{key!r}] has shape {tuple(value.shape)}; its {axes} "
+                                 f"frame axes should have size {old}")
+            else:
+                extra[key] = shift_frames(value, axes, shift, frames)
+        return replace(
+            self, counts=shift_frames(self.counts, 2, shift, frames), extra=extra,
+            trace=None if self.trace is None else [], stats=None if self.stats is None else [],
+        )
+
+
+def shift_frames(x: Tensor, dims: int, shift: int, frames: int) -> Tensor:
+    """Re-index the ``dims`` frame axes after the batch axis of ``x`` ``(B, T_old, [T_old,] ...)``.
+
+    Position ``p`` of the new window is the frame at old position ``p + shift``; positions whose
+    frame the old window did not hold get zeros.
+    """
+    old = x.shape[1]
+    out = x.new_zeros(x.shape[0], *([frames] * dims), *x.shape[1 + dims :])
+    n = max(0, min(old - shift, frames))
+    if n > 0:
+        src = (slice(None),) + (slice(shift, shift + n),) * dims
+        dst = (slice(None),) + (slice(0, n),) * dims
+        out[dst] = x[src]
+    return out
 
 
 @dataclass
@@ -98,6 +156,9 @@ class FrameSelector:
 
     #: set when ``observe`` needs the attention mass each read slot received
     needs_mass: bool = False
+    #: ``init_extra``'s keys -> their number of frame axes after the batch axis (for
+    #: :meth:`MemoryState.carried`); keys not listed are not per frame
+    extra_frame_axes: dict[str, int] = {}
 
     def init_extra(self, batch: int, frames: int, device: torch.device) -> dict[str, Tensor]:
         """Policy statistics for a fresh state (stored in ``MemoryState.extra``)."""

@@ -17,43 +17,51 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-WEIGHT_MODES = ("sum", "mean")
+from ppmstereo.choices import WEIGHT_MODES  # noqa: F401  (re-exported)
+
 _EPS = 1e-6
 
 
-def play_weights(scores: Tensor, valid: Optional[Tensor] = None, mode: str = "sum") -> Tensor:
-    """Normalised key weights over the picked frames of each query.
+def weights_sum(scores: Tensor, mask: Tensor) -> Tensor:
+    """``sum`` (paper): S / ΣS over the picked frames, weights sum to 1. Scores are clamped at 0
+    first: S can be negative when the confidence term is off and the similarity is negative, and
+    a sign flip of a key would invert its attention. A row whose scores sum to ~0 is uniform."""
+    n = mask.sum(dim=-1, keepdim=True).clamp_min(1.0)
+    s = scores.clamp_min(0.0) * mask
+    total = s.sum(dim=-1, keepdim=True)
+    degenerate = total <= _EPS
+    return torch.where(degenerate, mask, s) / torch.where(degenerate, n, total)
 
-    ``sum`` clamps scores at 0 first: S can be negative when the confidence term is off and the
-    similarity is negative, and a sign flip of a key would invert its attention. ``mean`` follows
-    the release and does not clamp. A row whose scores sum to ~0 gets uniform weights.
+
+def weights_mean(scores: Tensor, mask: Tensor) -> Tensor:
+    """``mean`` (the released code): S / mean S per query, weights average to 1, no clamp (the
+    release's mean over the whole batch couples batch elements and is not reproduced). A mean of
+    ~0 would divide by zero there: uniform weights here."""
+    n = mask.sum(dim=-1, keepdim=True).clamp_min(1.0)
+    s = scores * mask
+    total = s.sum(dim=-1, keepdim=True)
+    degenerate = total.abs() <= _EPS
+    return torch.where(degenerate, mask, s * n / torch.where(degenerate, n, total))
+
+
+#: ``memory.weights`` -> its function ``(scores (B, T, K), mask (B, T, K)) -> weights``; ``none``: off
+WEIGHT_FUNCTIONS = {"sum": weights_sum, "mean": weights_mean, "none": None}
+
+
+def play_weights(scores: Tensor, valid: Optional[Tensor] = None, mode: str = "sum") -> Tensor:
+    """Normalised key weights over the picked frames of each query (:data:`WEIGHT_FUNCTIONS`).
 
     Args:
         scores: (B, T, K) QAM scores of the picked frames.
         valid: (B, T, K) bool or None.
-        mode: ``sum`` (S/ΣS, paper; weights sum to 1) or ``mean`` (S/mean S, released code;
-            weights average to 1 per query; the release's mean over the whole batch is not
-            reproduced since it couples batch elements).
+        mode: ``sum`` or ``mean``.
     Returns:
         (B, T, K) weights, 0 on invalid slots.
     """
-    if mode not in WEIGHT_MODES:
-        raise ValueError(f"weights must be one of {WEIGHT_MODES}, got {mode!r}")
-    mask = torch.ones_like(scores) if valid is None else valid.to(scores.dtype)
-    n = mask.sum(dim=-1, keepdim=True).clamp_min(1.0)
-    if mode == "mean":
-        # As released: S / mean(S), no clamp (per query; the release's mean over the whole batch
-        # is a bug we do not copy). A mean of ~0 would divide by zero there: uniform weights here.
-        s = scores * mask
-        total = s.sum(dim=-1, keepdim=True)
-        degenerate = total.abs() <= _EPS
-        return torch.where(degenerate, mask, s * n / torch.where(degenerate, n, total))
-    s = scores.clamp_min(0.0) * mask
-    total = s.sum(dim=-1, keepdim=True)
-    degenerate = total <= _EPS
-    s = torch.where(degenerate, mask, s)
-    total = torch.where(degenerate, n, total)
-    return s / total
+    fn = WEIGHT_FUNCTIONS.get(mode)
+    if fn is None:
+        raise ValueError(f"weights must be one of sum, mean; got {mode!r}")
+    return fn(scores, torch.ones_like(scores) if valid is None else valid.to(scores.dtype))
 
 
 class LearnedTemporalPE(nn.Module):

@@ -14,7 +14,7 @@ from torch import Tensor
 
 from .base import FrameSelector, MemoryKeys, MemoryState, Selection
 from .pick import top_k
-from .qam import qam_scores
+from .qam import QualityAssessment, build_qam
 
 
 def all_frames(batch: int, frames: int, device: torch.device) -> Tensor:
@@ -67,39 +67,20 @@ class PPMSelector(FrameSelector):
     Args:
         k: frames per query (K >= T reads all frames).
         pick: top-K on/off.
-        use_confidence / use_similarity / use_redundancy: QAM terms (Table 4).
-        similarity / redundancy: ``paper`` | ``official`` (released-code) variants.
-        pool: pooling factor of the similarity descriptor.
+        qam: the quality assessment with its terms (:func:`~ppmstereo.memory.qam.build_qam`;
+            default: the paper's, every term on).
     """
 
-    def __init__(
-        self,
-        k: int,
-        *,
-        pick: bool = True,
-        use_confidence: bool = True,
-        use_similarity: bool = True,
-        use_redundancy: bool = True,
-        similarity: str = "paper",
-        redundancy: str = "paper",
-        pool: int = 4,
-    ) -> None:
+    def __init__(self, k: int, *, pick: bool = True, qam: Optional[QualityAssessment] = None) -> None:
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         self.k = k
         self.pick = pick
-        self.terms = dict(
-            use_confidence=use_confidence,
-            use_similarity=use_similarity,
-            use_redundancy=use_redundancy,
-            similarity=similarity,
-            redundancy=redundancy,
-            pool=pool,
-        )
+        self.qam = qam if qam is not None else build_qam()
 
     def scores(self, keys: MemoryKeys, confidence: Optional[Tensor], state: MemoryState) -> Tensor:
         """(B, T, T) QAM scores S for every query/candidate pair."""
-        return qam_scores(keys.q, keys.k, confidence, state.counts, **self.terms)
+        return self.qam(keys.q, keys.k, confidence, state.counts)
 
     def select(self, keys: MemoryKeys, confidence: Optional[Tensor], state: MemoryState, *,
                training: bool) -> Selection:

@@ -9,20 +9,22 @@ Scores every (query frame t, candidate frame m) pair of a clip:
 
 The released code's variants (``official``) are options: max-pooled channel-mean cosine
 similarity (with its transposed index) and the penalty exp(-n / (sum n + T)) with counts from 1.
-All functions are pure: tensors in, tensors out.
+All functions are pure: tensors in, tensors out. :func:`build_qam` chooses the terms once, at
+construction; ``none`` switches a term off (Table 4's rows).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Optional
+from dataclasses import dataclass
+from functools import partial
+from typing import Callable, Optional
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-SIMILARITIES = ("paper", "official")
-REDUNDANCIES = ("paper", "official")
+from ppmstereo.choices import REDUNDANCIES, SIMILARITIES  # noqa: F401  (re-exported)
 
 
 def confidence_score(u: Tensor) -> Tensor:
@@ -91,53 +93,63 @@ def redundancy_official(counts: Tensor) -> Tensor:
     return torch.exp(-n / (n.sum(dim=-1, keepdim=True) + frames))
 
 
-def qam_scores(
-    q: Tensor,
-    k: Tensor,
-    confidence: Optional[Tensor],
-    counts: Tensor,
-    *,
-    use_confidence: bool = True,
-    use_similarity: bool = True,
-    use_redundancy: bool = True,
-    similarity: str = "paper",
-    redundancy: str = "paper",
-    pool: int = 4,
-) -> Tensor:
-    """The QAM score S = S^c + R * sim for every query/candidate pair.
+#: ``memory.similarity`` / ``memory.redundancy`` -> the term's function; ``none``: the term off
+SIMILARITY_FUNCTIONS = {"paper": similarity_paper, "official": similarity_official, "none": None}
+REDUNDANCY_FUNCTIONS = {"paper": redundancy_paper, "official": redundancy_official, "none": None}
 
-    Switched-off factors are dropped: with similarity off S^r = R, with redundancy off
+
+@dataclass(frozen=True)
+class QualityAssessment:
+    """The QAM score S = S^c + R * sim for every query/candidate pair, with its terms fixed.
+
+    Switched-off factors (None) are dropped: with similarity off S^r = R, with redundancy off
     S^r = sim, with both off S^r = 0 (the confidence-only row of Table 4).
 
-    Args:
-        q, k: (B, T, D, h, w) queries and keys.
-        confidence: (B, T, 1, h, w) in (0, 1); required when ``use_confidence``.
-        counts: (B, T, T) selection counts of earlier iterations.
-    Returns:
-        (B, T, T) float32 scores, ``S[b, t, m]`` for query t and candidate m.
+    Attributes:
+        similarity: ``(q, k) -> (B, T, T)`` or None; redundancy: ``counts -> (B, T, T)`` or None.
+        use_confidence: add S^c, the candidate frame's mean confidence.
     """
-    if similarity not in SIMILARITIES:
-        raise ValueError(f"similarity must be one of {SIMILARITIES}, got {similarity!r}")
-    if redundancy not in REDUNDANCIES:
-        raise ValueError(f"redundancy must be one of {REDUNDANCIES}, got {redundancy!r}")
-    b, t = q.shape[:2]
-    if counts.shape != (b, t, t):
-        raise ValueError(f"counts must have shape {(b, t, t)}, got {tuple(counts.shape)}")
-    score = torch.zeros(b, t, t, device=q.device)
-    if use_similarity or use_redundancy:
-        relevance = torch.ones_like(score)
-        if use_similarity:
-            sim_fn = similarity_paper if similarity == "paper" else similarity_official
-            relevance = relevance * sim_fn(q, k, pool)
-        if use_redundancy:
-            red_fn = redundancy_paper if redundancy == "paper" else redundancy_official
-            relevance = relevance * red_fn(counts)
-        score = score + relevance
-    if use_confidence:
-        if confidence is None:
-            raise ValueError("use_confidence needs the confidence map u, got None")
-        score = score + confidence_score(confidence)[:, None, :]  # S^c of the candidate frame
-    return score
+
+    similarity: Optional[Callable[[Tensor, Tensor], Tensor]]
+    redundancy: Optional[Callable[[Tensor], Tensor]]
+    use_confidence: bool = True
+
+    def __call__(self, q: Tensor, k: Tensor, confidence: Optional[Tensor], counts: Tensor) -> Tensor:
+        """q, k: (B, T, D, h, w); confidence: (B, T, 1, h, w) in (0, 1) (needed with
+        ``use_confidence``); counts: (B, T, T) selections of earlier iterations.
+        Returns (B, T, T) float32 scores ``S[b, t, m]`` for query t and candidate m."""
+        b, t = q.shape[:2]
+        if counts.shape != (b, t, t):
+            raise ValueError(f"counts must have shape {(b, t, t)}, got {tuple(counts.shape)}")
+        score = torch.zeros(b, t, t, device=q.device)
+        if self.similarity is not None or self.redundancy is not None:
+            relevance = torch.ones_like(score)
+            if self.similarity is not None:
+                relevance = relevance * self.similarity(q, k)
+            if self.redundancy is not None:
+                relevance = relevance * self.redundancy(counts)
+            score = score + relevance
+        if self.use_confidence:
+            if confidence is None:
+                raise ValueError("use_confidence needs the confidence map u, got None")
+            score = score + confidence_score(confidence)[:, None, :]  # S^c of the candidate frame
+        return score
+
+
+def build_qam(similarity: str = "paper", redundancy: str = "paper", use_confidence: bool = True,
+              pool: int = 4) -> QualityAssessment:
+    """The QAM with its terms chosen by name (``memory.similarity``, ``memory.redundancy``:
+    ``paper`` | ``official`` | ``none``); ``pool`` is the similarity descriptor's pooling factor."""
+    for key, value, table in (("similarity", similarity, SIMILARITY_FUNCTIONS),
+                              ("redundancy", redundancy, REDUNDANCY_FUNCTIONS)):
+        if value not in table:
+            raise ValueError(f"memory.{key} must be one of {', '.join(table)}; got {value!r}")
+    sim = SIMILARITY_FUNCTIONS[similarity]
+    return QualityAssessment(
+        similarity=None if sim is None else partial(sim, pool=pool),
+        redundancy=REDUNDANCY_FUNCTIONS[redundancy],
+        use_confidence=use_confidence,
+    )
 
 
 def official_softmax_scale(dim: int) -> float:

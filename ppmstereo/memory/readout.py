@@ -19,9 +19,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ppmstereo.choices import QK_INITS, READOUT_DTYPES, V_INITS  # noqa: F401  (re-exported)
+
 from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selection, check_video
 from .pick import add_counts
-from .play import play_weights
+from .play import WEIGHT_FUNCTIONS
 from .stats import ReadoutStats, attention_probe, readout_share
 
 
@@ -33,8 +35,8 @@ def fused_head_size(qk_dim: int, value_dim: int) -> int:
     return -(-max(qk_dim, value_dim) // HEAD_MULTIPLE) * HEAD_MULTIPLE
 
 
-# auto: the dtype autocast gives (fp32 without it) | bf16: always bf16, as the release's flash call
-READOUT_DTYPES = ("auto", "bf16")
+# READOUT_DTYPES: auto = the dtype autocast gives (fp32 without it) | bf16 = always bf16, as the
+# release's flash call
 
 
 def attend(
@@ -87,10 +89,6 @@ def attend(
     out = F.scaled_dot_product_attention(q, keys, vals, attn_mask=mask, scale=scale)[:, 0]
     mass = out[..., c:c + kk].mean(dim=1) if with_mass else None
     return out[..., :c], mass
-
-
-QK_INITS = ("default", "tied")
-V_INITS = ("default", "identity")
 
 
 @torch.no_grad()
@@ -183,7 +181,8 @@ class AttentionMemory(_ProjectedValues):
         qk_dim: query/key channels D.
         selector: the memory policy (which frames each query reads).
         pe: temporal position encoding module ``pe(T) -> (T, D)``, or None (play's P off).
-        weight_mode: ``sum`` | ``mean`` for the play weights, or None to leave keys unweighted.
+        weight_mode: ``sum`` | ``mean`` for the play weights, or ``none`` / None to leave keys
+            unweighted (its function is chosen here, once).
             Weights are applied only when the selector provides scores (PPM).
         softmax_scale: None = 1/sqrt(D); a float = that constant (released code).
         qk_init: initialisation of ``to_qk`` (neither the paper nor the release specifies one):
@@ -226,7 +225,9 @@ class AttentionMemory(_ProjectedValues):
         self.out_channels = value_dim
         self.qk_dim = qk_dim
         self.selector = selector
-        self.weight_mode = weight_mode
+        if weight_mode is not None and weight_mode not in WEIGHT_FUNCTIONS:
+            raise ValueError(f"weights must be one of {', '.join(WEIGHT_FUNCTIONS)}; got {weight_mode!r}")
+        self.weight_fn = WEIGHT_FUNCTIONS[weight_mode] if weight_mode is not None else None
         self.softmax_scale = softmax_scale
         self.to_qk = nn.Conv2d(context_dim, 2 * qk_dim, 1, bias=False)  # released: no bias
         init_qk(self.to_qk.weight, qk_init, qk_init_gain)
@@ -249,6 +250,7 @@ class AttentionMemory(_ProjectedValues):
     ) -> MemoryState:
         state = super().init_state(batch, frames, device, trace, stats, stats_queries)
         state.extra = self.selector.init_extra(batch, frames, device)
+        state.extra_frame_axes = dict(self.selector.extra_frame_axes)
         return state
 
     def _check(self, f_cost: Tensor, v: Tensor, confidence: Optional[Tensor], keys: MemoryKeys,
@@ -295,9 +297,10 @@ class AttentionMemory(_ProjectedValues):
         q = keys.q.flatten(3).transpose(-1, -2)  # (B, T, hw, D)
         k_sel = gather_frames(keys.k.flatten(3).transpose(-1, -2), idx)  # (B, T, K, hw, D)
         v_sel = gather_frames(v.flatten(3).transpose(-1, -2), idx)  # (B, T, K, hw, C)
-        if self.weight_mode is not None and selection.scores is not None:
-            wts = play_weights(selection.scores, selection.valid, self.weight_mode)
-            wts = wts.to(k_sel.dtype)[..., None, None]  # k'_m = S̄ k_m
+        if self.weight_fn is not None and selection.scores is not None:
+            scores = selection.scores
+            mask = torch.ones_like(scores) if selection.valid is None else selection.valid.to(scores.dtype)
+            wts = self.weight_fn(scores, mask).to(k_sel.dtype)[..., None, None]  # k'_m = S̄ k_m
         else:
             wts = None
         if self.pe is not None:

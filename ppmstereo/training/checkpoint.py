@@ -51,6 +51,7 @@ from ppmstereo.checkpoint import (  # noqa: F401  (re-exported: the old import p
 )
 
 
+from ppmstereo.config import migrate
 from ppmstereo.training.distributed import barrier, gather_objects
 
 if TYPE_CHECKING:  # the loop's bundle of model, optimizer, schedule, logger (duck-typed here)
@@ -128,7 +129,7 @@ def _restore_schedule(tr: "Trainer", saved: dict, step: int) -> None:
 def _warn_config_changes(tr: "Trainer", stored: dict) -> None:
     """Resuming with a different config is allowed (e.g. more steps) but logged."""
     now = OmegaConf.to_container(tr.cfg)
-    flat_now, flat_old = _flatten(now), _flatten(stored)
+    flat_now, flat_old = _flatten(now), _flatten(migrate(stored) if stored else stored)
     changed = sorted(k for k in set(flat_now) | set(flat_old) if flat_now.get(k) != flat_old.get(k))
     if changed:
         tr.logger.warning(f"config differs from the checkpoint's in {changed}")

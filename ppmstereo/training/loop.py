@@ -210,30 +210,29 @@ def restore_or_init(tr: Trainer) -> TrainState:
     if last.is_file():
         payload = load_checkpoint(last, map_location="cpu")
         return restore_training_state(tr, payload, last)
-    _check_frozen_context_weights(tr.cfg)
-    if tr.cfg.train.init_weights:
-        report = load_pretrained(
-            tr.bare_model, tr.cfg.train.init_weights,
-            allow_missing=tr.cfg.train.allow_missing_keys,
-            allow_unexpected=tr.cfg.train.allow_unexpected_keys,
-        )
-        tr.logger.info(
-            f"initialised weights from {tr.cfg.train.init_weights}: "
-            f"{len(report['missing'])} missing keys {report['missing'][:10]}, "
-            f"{len(report['unexpected'])} unexpected keys {report['unexpected'][:10]}"
-        )
+    if not tr.cfg.train.init_weights:
+        check_frozen_weights(tr.bare_model)  # (a checkpoint in init_weights fills every frozen part)
+        return TrainState()
+    report = load_pretrained(
+        tr.bare_model, tr.cfg.train.init_weights,
+        allow_missing=tr.cfg.train.allow_missing_keys,
+        allow_unexpected=tr.cfg.train.allow_unexpected_keys,
+    )
+    tr.logger.info(
+        f"initialised weights from {tr.cfg.train.init_weights}: "
+        f"{len(report['missing'])} missing keys {report['missing'][:10]}, "
+        f"{len(report['unexpected'])} unexpected keys {report['unexpected'][:10]}"
+    )
     return TrainState()
 
 
-def _check_frozen_context_weights(cfg: DictConfig) -> None:
-    """The frozen ConvNeXt context must come from somewhere: a local file or ``init_weights``."""
-    ctx = cfg.model.context
-    if ctx.kind == "convnext_v2_fpn" and not ctx.weights and not cfg.train.init_weights:
-        raise UserError(
-            "model.context.kind=convnext_v2_fpn trains with a frozen, pretrained ConvNeXt-V2-Tiny: set "
-            "model.context.weights=/path/to/convnextv2_tiny.pt (a local file; nothing is downloaded), "
-            "or train.init_weights=<converted checkpoint>, or use model.context.kind=cnn|split"
-        )
+def check_frozen_weights(model: nn.Module) -> None:
+    """Refuse to train a model part that is frozen but was never given weights: any module with a
+    ``frozen_weights_missing()`` method that returns a message (e.g. the ConvNeXt context)."""
+    problems = [f"{name or 'model'}: {msg}" for name, m in model.named_modules()
+                if callable(getattr(m, "frozen_weights_missing", None)) and (msg := m.frozen_weights_missing())]
+    if problems:
+        raise UserError("; ".join(problems))
 
 
 def train_step(tr: Trainer, batch: Any, memory_stats: bool = False) -> tuple[dict[str, float], bool, Any]:
@@ -413,11 +412,12 @@ def _is_log_step(tr: Trainer, step: int) -> bool:
 
 
 def stats_states(model: nn.Module, batch: int, frames: int, device: torch.device) -> Optional[list]:
-    """Fresh per-scale memory states that record the read-out diagnostics, or None (no memories)."""
-    memories = getattr(unwrap_model(model), "memories", None)
-    if memories is None:
+    """Fresh per-scale memory states that record the read-out diagnostics, or None (a model
+    without memories)."""
+    bare = unwrap_model(model)
+    if not hasattr(bare, "init_memory_states"):
         return None
-    return [m.init_state(batch, frames, device, stats=True) for m in memories]
+    return bare.init_memory_states(batch, frames, device, stats=True)
 
 
 def _log_memory(tr: Trainer, step: int, out: Any) -> None:

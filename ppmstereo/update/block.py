@@ -1,19 +1,21 @@
 """The update block of one scale (paper §3.4, as released): motion encoder, [attention,] GRU, heads.
 
-One refinement iteration, in the release's order (``forward_update_block``):
+One refinement iteration, :meth:`UpdateBlock.step`, in the release's order (``forward_update_block``):
 
     F_cost, m = motion(corr(flow), flow, m)        # m: recurrent motion state (PPMStereo)
     v = to_v(F_cost); u = conf([net, v])            # memory values, confidence (PPMStereo)
-    F_agg = PPM(F_cost, v, u)                        # the memory read-out (model / memory/)
+    F_agg = PPM(F_cost, v, u)                        # the memory read-out (paper §3.5)
     x = [inp, F_cost(, F_agg)]; x = attn(x) at 1/16
     net = GRU(net, x); Δflow = flow_head(net); mask = convex_mask(net) (only where it is upsampled)
 
-The memory lives in ``ppmstereo.memory``; this block only holds the per-scale convolutions.
+The memory's weights live in ``ppmstereo.memory`` (the model holds one per scale beside this
+block, so that the released parameter names stay); the step is handed it.
 """
 
 from __future__ import annotations
 
-from typing import Optional
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Optional
 
 import torch
 from torch import Tensor, nn
@@ -22,16 +24,31 @@ from ppmstereo.update.attention import UpdateAttention
 from ppmstereo.update.gru import SeparableConvGRU3D
 from ppmstereo.update.heads import ConfidenceHead, ConvexMask, FlowHead3D
 from ppmstereo.update.motion import MotionEncoder
+from ppmstereo.update.video import from_video, to_video
+
+if TYPE_CHECKING:
+    from ppmstereo.memory import MemoryKeys, MemoryReadout, MemoryState
 
 
-def to_video(x: Tensor, frames: int) -> Tensor:
-    """(B*T, C, h, w) -> (B, C, T, h, w)."""
-    return x.unflatten(0, (-1, frames)).transpose(1, 2)
+@dataclass
+class Iteration:
+    """What one refinement iteration computes (as RAFT-Stereo's update block returns net, mask, Δflow).
 
+    Attributes:
+        net: (B*T, hidden, h, w) the updated hidden state.
+        delta: (B*T, 2, h, w) Δflow.
+        mask: (B, taps f², T, h, w) convex-upsampling weights, or None when not asked for.
+        motion_state: the recurrent motion state m after the step (None for DynamicStereo).
+        confidence: (B*T, 1, h, w) u from the hidden state *before* the update (paper §3.6), or None.
+        memory_state: the memory's state after its read-out.
+    """
 
-def from_video(x: Tensor) -> Tensor:
-    """(B, C, T, h, w) -> (B*T, C, h, w)."""
-    return x.transpose(1, 2).flatten(0, 1)
+    net: Tensor
+    delta: Tensor
+    mask: Optional[Tensor]
+    motion_state: Optional[Tensor]
+    confidence: Optional[Tensor]
+    memory_state: "MemoryState"
 
 
 class UpdateBlock(nn.Module):
@@ -68,6 +85,20 @@ class UpdateBlock(nn.Module):
         self.attention = attention
         self.memory_input = memory_input
 
+    def prepare(self, inp: Tensor, frames: int, memory: "MemoryReadout", motion_state: Optional[Tensor]
+                ) -> tuple[Optional["MemoryKeys"], Optional[list], Optional[Tensor]]:
+        """Once per scale, before its iterations: the memory's queries/keys from ``inp`` (paper
+        §3.5: from the context features), ``inp``'s share of the GRU gates (:meth:`static_context`)
+        and, at the first scale, the motion state initialised from ``inp``.
+
+        Args:
+            inp: (B*T, context, h, w); motion_state: the one handed from the coarser scale, or None.
+        """
+        keys = memory.prepare(inp.unflatten(0, (-1, frames))) if self.memory_input else None
+        if motion_state is None and self.motion.state_init is not None:
+            motion_state = self.motion.state_init(inp)
+        return keys, self.static_context(inp, frames), motion_state
+
     def static_context(self, inp: Tensor, frames: int) -> Optional[list]:
         """The GRU gates' share of ``inp``, computed once per scale (None when the GRU input is
         transformed by attention first, so that ``inp`` is not a separable part of it)."""
@@ -75,12 +106,46 @@ class UpdateBlock(nn.Module):
             return None
         return self.gru.static_share(to_video(inp, frames))
 
+    def step(
+        self, *, net: Tensor, inp: Tensor, flow: Tensor, corr_volume: Any, motion_state: Optional[Tensor],
+        memory: "MemoryReadout", keys: Optional["MemoryKeys"], memory_state: "MemoryState", frames: int,
+        static: Optional[list] = None, with_mask: bool = True,
+    ) -> Iteration:
+        """One refinement iteration (the module docstring's order).
+
+        Args:
+            net: (B*T, hidden, h, w); inp: (B*T, context, h, w); flow: (B*T, 2, h, w), already
+                detached by the caller (RAFT: no gradient through the lookup position).
+            corr_volume: this scale's correlation pyramid (``lookup(disparity)``); the disparity
+                is ``-flow_x``.
+            motion_state: m before the step (None for DynamicStereo).
+            memory, keys, memory_state: this scale's memory, its keys (``memory.prepare``) and state.
+            static: :meth:`static_context` of this scale's ``inp``, or None.
+            with_mask: also compute the convex-upsampling weights (only the iterations that are
+                upsampled need them).
+        """
+        def video(x: Tensor) -> Tensor:  # (B*T, C, h, w) -> (B, T, C, h, w), a view
+            return x.unflatten(0, (-1, frames))
+
+        corr = corr_volume.lookup(-flow[:, :1])
+        f_cost, motion_state = self.motion(corr, flow, motion_state, inp)
+        u = f_agg = None
+        if self.conf_head is not None or self.memory_input:
+            v = memory.values(video(f_cost))
+            if self.conf_head is not None:
+                u = self.conf_head(net, v.flatten(0, 1))
+            if self.memory_input:
+                agg, memory_state = memory(video(f_cost), v, None if u is None else video(u), keys, memory_state)
+                f_agg = agg.flatten(0, 1)
+        net, hidden, delta = self(net, inp, f_cost, f_agg, frames, static)
+        mask = self.mask(hidden) if with_mask else None
+        return Iteration(net, delta, mask, motion_state, u, memory_state)
+
     def forward(
         self, net: Tensor, inp: Tensor, f_cost: Tensor, f_agg: Optional[Tensor], frames: int,
         static: Optional[list] = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """GRU step and flow head; the convex mask is left to the caller (``self.mask(h)``), which
-        needs it only for the iterations it upsamples.
+        """The GRU and flow-head part of :meth:`step`.
 
         Args:
             net: (B*T, hidden, h, w) hidden state; inp: (B*T, context, h, w);

@@ -6,8 +6,10 @@ import torch
 from torch import Tensor, nn
 
 from ppmstereo.update.conv3d import Conv3d
+from ppmstereo.update.upsample import convex_upsample_2d, convex_upsample_3d
+from ppmstereo.update.video import from_video, to_video
 
-MASK_KINDS = ("convex2d", "convex3d")
+from ppmstereo.choices import MASK_KINDS  # noqa: E402,F401  (one table of every config choice)
 
 
 class FlowHead3D(nn.Module):
@@ -48,6 +50,13 @@ class ConvexMask(nn.Module):
         self.conv1 = conv(hidden_dim, mid_channels, 3, padding=1)
         self.conv2 = conv(mid_channels, self.taps * factor * factor, 1)
         self.relu = nn.ReLU(inplace=True)
+
+    def upsample(self, flow: Tensor, mask: Tensor, frames: int) -> Tensor:
+        """Convex x``factor`` of a (B*T, C, h, w) flow with this head's ``mask`` -> (B*T, C, f h, f w),
+        values times f: over the 3x3 neighbours of each frame (``convex2d``) or the 3x3x3
+        spatio-temporal ones (``convex3d``)."""
+        up = convex_upsample_3d if self.kind == "convex3d" else convex_upsample_2d
+        return from_video(up(to_video(flow, frames), mask, self.factor))
 
     def forward(self, net: Tensor) -> Tensor:
         if self.kind == "convex3d":
