@@ -143,6 +143,7 @@ def run_ablation(
 
     run_dir = Path(run_training(cfg, command=command))
     checkpoint = run_dir / "checkpoints" / "last.pt"
+    require_finished(checkpoint, int(cfg.train.steps))
     eval_cfg = OmegaConf.merge(
         cfg, OmegaConf.from_dotlist([f"checkpoint={checkpoint}", f"eval.output_dir={run_dir / 'eval'}"])
     )
@@ -161,6 +162,17 @@ def run_ablation(
     if timed:
         row.update(measure_model(checkpoint, cfg, *timing_shape))
     return row
+
+
+def require_finished(checkpoint: Path, steps: int) -> None:
+    """Stop unless the run reached ``steps``: a stop signal (SIGTERM, SIGUSR1) makes training save
+    and return early, and a row of a half-trained model must not enter the table."""
+    from ppmstereo.checkpoint import load_checkpoint
+
+    done = int(load_checkpoint(checkpoint, map_location="cpu", mmap=True).get("step", 0))
+    if done < steps:
+        raise SystemExit(f"{checkpoint} stopped at step {done} of {steps} (a stop signal?); "
+                         "rerun the same command to resume it")
 
 
 def alpha_grad_consistency(checkpoint: Path) -> dict[str, dict[str, float]]:

@@ -129,3 +129,13 @@ def test_dropout_columns_and_alpha_gradient_appear_with_the_probe(ablate):
     assert paired["EPE drop."]["mean"] == pytest.approx(1.0) and "TEPE drop." not in paired
     plain = ablate.format_seeded_table(ablate.group_seeds([_row("buffer_none", 0, 1.0, 1.0, 1.0)]))
     assert "drop." not in plain and "α-grad" not in plain
+
+
+def test_a_run_stopped_early_does_not_enter_the_table(ablate, tmp_path):
+    from ppmstereo.checkpoint import save_checkpoint
+
+    path = tmp_path / "last.pt"
+    save_checkpoint(path, {"config": {}, "model": {}, "step": 18})
+    with pytest.raises(SystemExit, match="stopped at step 18 of 200"):
+        ablate.require_finished(path, 200)
+    ablate.require_finished(path, 18)
