@@ -143,7 +143,7 @@ def run_ablation(
 
     run_dir = Path(run_training(cfg, command=command))
     checkpoint = run_dir / "checkpoints" / "last.pt"
-    require_finished(checkpoint, int(cfg.train.steps))
+    records = require_finished(checkpoint, int(cfg.train.steps))
     eval_cfg = OmegaConf.merge(
         cfg, OmegaConf.from_dotlist([f"checkpoint={checkpoint}", f"eval.output_dir={run_dir / 'eval'}"])
     )
@@ -158,29 +158,31 @@ def run_ablation(
         "seed": int(cfg.train.seed),
         "steps": int(cfg.train.steps),
     }
-    row["alpha_grad"] = alpha_grad_consistency(checkpoint)
+    row["alpha_grad"] = alpha_grad_consistency(records)
     if timed:
         row.update(measure_model(checkpoint, cfg, *timing_shape))
     return row
 
 
-def require_finished(checkpoint: Path, steps: int) -> None:
-    """Stop unless the run reached ``steps``: a stop signal (SIGTERM, SIGUSR1) makes training save
-    and return early, and a row of a half-trained model must not enter the table."""
+def require_finished(checkpoint: Path, steps: int) -> dict[str, Any]:
+    """The checkpoint's payload (weights mapped, not read), unless the run stopped before
+    ``steps``: a stop signal (SIGTERM, SIGUSR1) makes training save and return early, and a row
+    of a half-trained model must not enter the table."""
     from ppmstereo.checkpoint import load_checkpoint
 
-    done = int(load_checkpoint(checkpoint, map_location="cpu", mmap=True).get("step", 0))
+    payload = load_checkpoint(checkpoint, map_location="cpu", mmap=True)
+    done = int(payload.get("step", 0))
     if done < steps:
         raise SystemExit(f"{checkpoint} stopped at step {done} of {steps} (a stop signal?); "
                          "rerun the same command to resume it")
+    return payload
 
 
-def alpha_grad_consistency(checkpoint: Path) -> dict[str, dict[str, float]]:
+def alpha_grad_consistency(payload: dict[str, Any]) -> dict[str, dict[str, float]]:
     """Per scale, the sign consistency of α's gradient over the run (ppmstereo.training.alpha_signs)."""
-    from ppmstereo.checkpoint import load_checkpoint
     from ppmstereo.training.alpha_signs import sign_consistency
 
-    return sign_consistency(load_checkpoint(checkpoint, map_location="cpu").get("alpha_grad_signs") or {})
+    return sign_consistency(payload.get("alpha_grad_signs") or {})
 
 
 def _fmt(value: Any, spec: str) -> str:

@@ -93,23 +93,32 @@ def sequence_metrics(
             f"pred, gt and valid must have one shape, got {tuple(pred.shape)}, "
             f"{tuple(gt.shape)}, {tuple(valid.shape)}"
         )
-    p, d = p.float(), d.float()
-    m = (m > 0.5) if m.dtype != torch.bool else m
-    m = m & torch.isfinite(d)
-    zero = torch.zeros((), dtype=p.dtype, device=p.device)
-    p = torch.where(m, p, zero)
-    d = torch.where(m, d, zero)
+    p, d, m = _masked(p, d, m)
 
     out = error_summary((p - d).abs(), EPE_PREFIX)
     if p.shape[0] >= 2:
-        pair = m[:-1] & m[1:]
-        dp, dd = p[:-1] - p[1:], d[:-1] - d[1:]
         if tepe in ("signed", "both"):
-            out.update(error_summary(torch.where(pair, (dp - dd).abs(), zero), TEPE_PREFIX))
+            out.update(error_summary(_temporal_error(p, d, m), TEPE_PREFIX))
         if tepe in ("abs", "both"):
-            err_abs = (dp.abs() - dd.abs()).abs()
-            out.update(error_summary(torch.where(pair, err_abs, zero), TEPE_ABS_PREFIX))
+            out.update(error_summary(_temporal_error(p, d, m, magnitude=True), TEPE_ABS_PREFIX))
     return out
+
+
+def _masked(p: Tensor, d: Tensor, m: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The module docstring's masking: ``(T, H, W)`` float32 pred and GT zeroed outside the bool
+    mask ``valid & isfinite(gt)`` (a float mask is thresholded at 0.5), and that mask."""
+    m = ((m > 0.5) if m.dtype != torch.bool else m) & torch.isfinite(d)
+    zero = torch.zeros((), dtype=torch.float32, device=p.device)
+    return torch.where(m, p.float(), zero), torch.where(m, d.float(), zero), m
+
+
+def _temporal_error(p: Tensor, d: Tensor, m: Tensor, magnitude: bool = False) -> Tensor:
+    """``(T-1, H, W)`` TEPE errors of masked videos (:func:`_masked`): ``|(p_t - p_{t+1}) -
+    (d_t - d_{t+1})|``, or with ``magnitude`` ``||p_t - p_{t+1}| - |d_t - d_{t+1}||``, zero unless
+    both frames are valid."""
+    dp, dd = p[:-1] - p[1:], d[:-1] - d[1:]
+    err = (dp.abs() - dd.abs()).abs() if magnitude else (dp - dd).abs()
+    return torch.where(m[:-1] & m[1:], err, torch.zeros((), dtype=err.dtype, device=err.device))
 
 
 def _subset_inputs(pred: Tensor, gt: Tensor, valid: Tensor, frames: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -121,9 +130,7 @@ def _subset_inputs(pred: Tensor, gt: Tensor, valid: Tensor, frames: Tensor) -> t
             f"need pred, gt, valid of one shape (T, ...) and frames (T,), got {tuple(pred.shape)}, "
             f"{tuple(gt.shape)}, {tuple(valid.shape)}, {tuple(frames.shape)}"
         )
-    m = ((m > 0.5) if m.dtype != torch.bool else m) & torch.isfinite(d)
-    zero = torch.zeros((), dtype=torch.float32, device=p.device)
-    return torch.where(m, p.float(), zero), torch.where(m, d.float(), zero), m, frames.bool().to(p.device)
+    return (*_masked(p, d, m), frames.bool().to(p.device))
 
 
 def frame_subset_metrics(
@@ -160,9 +167,7 @@ def transition_subset_metrics(
     pairs = frames[:-1] | frames[1:]
     if not bool(pairs.any()):
         return {}
-    zero = torch.zeros((), dtype=torch.float32, device=p.device)
-    err = torch.where(m[:-1] & m[1:], ((p[:-1] - p[1:]) - (d[:-1] - d[1:])).abs(), zero)
-    return error_summary(err[pairs], prefix)
+    return error_summary(_temporal_error(p, d, m)[pairs], prefix)
 
 
 def previous_frame_oracle(gt: Tensor, valid: Tensor, frames: Tensor) -> tuple[Tensor, Tensor]:

@@ -50,7 +50,11 @@ def _checked(cfg: Any) -> Any:
 
 def build_selector(cfg: Any) -> FrameSelector:
     """The frame selector of ``cfg.policy`` (any policy but ``none``)."""
-    policy = _checked(cfg).policy
+    return _selector(_checked(cfg))
+
+
+def _selector(cfg: Any) -> FrameSelector:
+    policy = cfg.policy
     if cfg.k < 1:
         raise ValueError(f"memory.k must be >= 1, got {cfg.k}")
     if policy == "ppm":
@@ -82,7 +86,7 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
     """
     if _checked(cfg).policy == "none":
         return NoMemory(context_dim, value_dim, with_values=with_values, v_init=cfg.v_init)
-    selector = build_selector(cfg)
+    selector = _selector(cfg)
     pe = None  # play's temporal position encoding P (paper §3.6), off with play or pe: none
     if cfg.play and cfg.pe == "learned":
         pe = LearnedTemporalPE(cfg.pe_frames, cfg.qk_dim, cfg.pe_init_std)

@@ -48,6 +48,11 @@ def weights_mean(scores: Tensor, mask: Tensor) -> Tensor:
 WEIGHT_FUNCTIONS = {"sum": weights_sum, "mean": weights_mean, "none": None}
 
 
+def slot_mask(scores: Tensor, valid: Optional[Tensor]) -> Tensor:
+    """(B, T, K) 1 on the used slots (all of them when ``valid`` is None), in ``scores``' dtype."""
+    return torch.ones_like(scores) if valid is None else valid.to(scores.dtype)
+
+
 def play_weights(scores: Tensor, valid: Optional[Tensor] = None, mode: str = "sum") -> Tensor:
     """Normalised key weights over the picked frames of each query (:data:`WEIGHT_FUNCTIONS`).
 
@@ -61,7 +66,7 @@ def play_weights(scores: Tensor, valid: Optional[Tensor] = None, mode: str = "su
     fn = WEIGHT_FUNCTIONS.get(mode)
     if fn is None:
         raise ValueError(f"weights must be one of sum, mean; got {mode!r}")
-    return fn(scores, torch.ones_like(scores) if valid is None else valid.to(scores.dtype))
+    return fn(scores, slot_mask(scores, valid))
 
 
 class LearnedTemporalPE(nn.Module):

@@ -23,7 +23,7 @@ from ppmstereo.choices import QK_INITS, READOUT_DTYPES, V_INITS  # noqa: F401  (
 
 from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selection, check_video
 from .pick import add_counts
-from .play import WEIGHT_FUNCTIONS
+from .play import WEIGHT_FUNCTIONS, slot_mask
 from .stats import ReadoutStats, attention_probe, readout_share
 
 
@@ -298,9 +298,8 @@ class AttentionMemory(_ProjectedValues):
         k_sel = gather_frames(keys.k.flatten(3).transpose(-1, -2), idx)  # (B, T, K, hw, D)
         v_sel = gather_frames(v.flatten(3).transpose(-1, -2), idx)  # (B, T, K, hw, C)
         if self.weight_fn is not None and selection.scores is not None:
-            scores = selection.scores
-            mask = torch.ones_like(scores) if selection.valid is None else selection.valid.to(scores.dtype)
-            wts = self.weight_fn(scores, mask).to(k_sel.dtype)[..., None, None]  # k'_m = S̄ k_m
+            wts = self.weight_fn(selection.scores, slot_mask(selection.scores, selection.valid))
+            wts = wts.to(k_sel.dtype)[..., None, None]  # k'_m = S̄ k_m
         else:
             wts = None
         if self.pe is not None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch
 from torch import nn
 
 
@@ -26,10 +27,14 @@ def alpha_parameters(model: nn.Module) -> dict[str, nn.Parameter]:
 def count_alpha_signs(model: nn.Module, counts: dict[str, list[int]]) -> None:
     """Add this step's gradient sign of every α to ``counts[scale] = [#positive, #negative, #zero]``
     (in place; call after the backward pass, before the gradients are cleared)."""
-    for name, alpha in alpha_parameters(model).items():
+    alphas = alpha_parameters(model)
+    if not alphas:
+        return
+    # One transfer for every scale: on CUDA each read of a gradient is a host sync.
+    values = torch.stack([a.grad.detach().sum() if a.grad is not None else a.detach().new_zeros(())
+                          for a in alphas.values()]).tolist()
+    for name, value in zip(alphas, values):
         row = counts.setdefault(name, [0, 0, 0])
-        grad = alpha.grad
-        value = 0.0 if grad is None else float(grad.detach().sum())
         row[0 if value > 0 else 1 if value < 0 else 2] += 1
 
 
