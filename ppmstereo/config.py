@@ -110,6 +110,7 @@ class MemoryConfig:
     qk_init_gain: float = 1.0  # factor on the initial to_qk weights (logits scale with its square)
     pe_init_std: float = 0.02  # std of the learned temporal PE table at init
     v_init: str = "default"  # default (PyTorch conv init) | identity (to_v = I: v = F_cost at init)
+    alpha_init: float = 0.0  # the read-out gain alpha at init (released: 0, the gate starts closed)
     readout_dtype: str = "auto"  # auto (autocast's) | bf16 (the release casts q, k, v to bf16, out to fp32)
     seed: int = 0  # for policy=random
     usage_ema: float = 0.8  # rmem relevance smoothing

@@ -73,10 +73,40 @@ def test_tied_gain_makes_the_attention_non_uniform_at_init():
     assert _entropy(make(qk_init="tied", qk_init_gain=10.0)) < 0.9
 
 
+def _readout_and_grads(mem, t=4):
+    g = torch.Generator().manual_seed(2)
+    inp = torch.rand(1, t, CTX, 6, 8, generator=g)
+    f_cost = torch.randn(1, t, VAL, 6, 8, generator=g)
+    u = torch.rand(1, t, 1, 6, 8, generator=g)
+    state = mem.init_state(1, t, inp.device)
+    keys, v = mem.prepare(inp), mem.values(f_cost)
+    f_agg, _ = mem(f_cost, v, u, keys, state)
+    f_agg.square().sum().backward()
+    with torch.no_grad():
+        out, _ = mem.readout(v, keys, mem.selector.select(keys, u, mem.init_state(1, t, inp.device), training=True))
+    return f_cost, f_agg.detach(), out
+
+
+def test_alpha_init_sets_the_gate_and_opens_the_read_out_to_gradients():
+    """F_agg = F_cost + alpha * read-out at init; at alpha = 0 (released) q, k, v get no gradient."""
+    closed, opened = make(v_init="identity"), make(v_init="identity", alpha_init=0.25)
+    f_cost, f_agg, _ = _readout_and_grads(closed)
+    torch.testing.assert_close(f_agg, f_cost)  # the no-memory baseline
+    assert closed.to_qk.weight.grad.abs().max() == 0 and closed.to_v.weight.grad.abs().max() == 0
+    assert closed.alpha.grad.abs() > 0  # only alpha learns at first
+    f_cost, f_agg, out = _readout_and_grads(opened)
+    assert float(opened.alpha.detach()) == 0.25
+    torch.testing.assert_close(f_agg, f_cost + 0.25 * out)
+    assert opened.to_qk.weight.grad.abs().max() > 0 and opened.to_v.weight.grad.abs().max() > 0
+    assert torch.equal(closed.to_qk.weight, opened.to_qk.weight)  # no other draw changes
+    with pytest.raises(ValueError, match="alpha_init"):
+        make(alpha_init=float("nan"))
+
+
 def test_presets_keep_or_set_the_init():
     official = load_config("configs/model/ppmstereo_official.yaml").model.memory
     assert official.qk_init == "default" and official.qk_init_gain == 1.0 and official.pe_init_std == 0.02
-    assert official.v_init == "default"
+    assert official.v_init == "default" and official.alpha_init == 0.0
     for name in ("ppmstereo", "ppmstereo_tiny"):
         mem = load_config(f"configs/model/{name}.yaml").model.memory
         assert mem.qk_init in ("default", "tied") and mem.qk_init_gain > 0

@@ -17,6 +17,7 @@ model:
     qk_init: default         # PyTorch's conv init as released (our init options are not inherited)
     qk_init_gain: 1.0
     v_init: default
+    alpha_init: 0.0          # the released gate starts closed (beta = zeros)
 loss:
   gamma_mode: official       # gamma' = 0.9^(15/(N-1))
   conf_target: official      # exp(-0.9|e|/7) + 0.01, not detached

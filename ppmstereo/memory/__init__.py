@@ -105,6 +105,7 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
         qk_init=cfg.qk_init,
         qk_init_gain=cfg.qk_init_gain,
         v_init=cfg.v_init,
+        alpha_init=cfg.alpha_init,
         readout_dtype=cfg.readout_dtype,
     )
 

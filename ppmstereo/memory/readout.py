@@ -5,8 +5,8 @@
 Every query pixel of frame t attends to all K*h*w key positions of the K frames picked for t
 (single head, as the release). The T queries of a clip are batched: the attention is one
 ``scaled_dot_product_attention`` call over ``B*T`` sequences of ``h*w`` queries and ``K*h*w``
-keys, so its cost is linear in T at fixed K. ``alpha`` is a learnable scalar initialised at 0, so
-a fresh model starts as the no-memory baseline.
+keys, so its cost is linear in T at fixed K. ``alpha`` is a learnable scalar initialised at 0 in
+the release (``alpha_init``), so a fresh model starts as the no-memory baseline.
 """
 
 from __future__ import annotations
@@ -195,6 +195,9 @@ class AttentionMemory(_ProjectedValues):
             the attention is uniform (entropy / log #keys = 0.99998; docs/results.md).
         v_init: initialisation of ``to_v`` (ours): ``default`` (PyTorch's conv init, released) or
             ``identity`` (v = F_cost at the start).
+        alpha_init: the read-out gain at the start. 0 (released) = the no-memory baseline; ours
+            otherwise: with alpha = 0 the read-out's q, k, v and PE get no gradient (each is
+            scaled by alpha), so they train only after alpha has moved (docs/memory.md).
     """
 
     def __init__(
@@ -210,9 +213,12 @@ class AttentionMemory(_ProjectedValues):
         qk_init: str = "default",
         qk_init_gain: float = 1.0,
         v_init: str = "default",
+        alpha_init: float = 0.0,
         readout_dtype: str = "auto",
     ) -> None:
         super().__init__()
+        if not math.isfinite(alpha_init):
+            raise ValueError(f"alpha_init must be a finite number, got {alpha_init}")
         if readout_dtype not in READOUT_DTYPES:
             raise ValueError(f"readout_dtype must be one of {READOUT_DTYPES}, got {readout_dtype!r}")
         self.readout_dtype = readout_dtype
@@ -234,8 +240,8 @@ class AttentionMemory(_ProjectedValues):
         self.to_v = nn.Conv2d(value_dim, value_dim, 1, bias=False)
         init_v(self.to_v.weight, v_init)
         self.pe = pe
-        # The residual gate starts closed (released code: `beta = zeros(1)`).
-        self.alpha = nn.Parameter(torch.zeros(1))
+        # The residual gate starts closed in the released code (`beta = zeros(1)`); alpha_init is ours.
+        self.alpha = nn.Parameter(torch.full((1,), float(alpha_init)))
 
     def prepare(self, inp: Tensor) -> MemoryKeys:
         """q, k = to_qk(inp). (B, T, context_dim, h, w) -> two (B, T, qk_dim, h, w)."""
