@@ -21,7 +21,9 @@ initialisation and data order), into ``<out>/<ablation name>_seed<s>``, and repo
 (sample standard deviation over the seeds) per config. It also reports the EPE on the frames the
 synthetic data degraded on purpose, α of each scale at the end of training, and, against
 ``--reference`` (default ``buffer_none``), whether each config's mean is lower on TEPE and on the
-degraded-frame EPE by more than twice the larger of the two configs' seed standard deviations.
+degraded-frame EPE by more than twice the larger of the two configs' seed standard deviations,
+and per seed the paired difference with a 95 % Student-t interval. On the dropout probe it adds
+the dropped frames' EPE and TEPE, the clean frames' EPE and their difference (``drop. − clean``).
 Time per frame is measured once per config (seed 0). ``--combine DIR ...`` trains nothing and
 makes one seeded table (and criterion) from the ``ablation.json`` of earlier ``--out`` dirs, e.g.
 of configs split over two processes that ran side by side.
@@ -71,11 +73,27 @@ SEEDED_COLUMNS = (
     ("δt3px", "disp_temp_epe_bad_3px", "{:.2f}"),
     ("EPE drop.", "disp_epe_dropout_mean", "{:.3f}"),  # the dropout probe only (shown when present)
     ("TEPE drop.", "disp_temp_epe_dropout_mean", "{:.3f}"),
+    ("EPE clean", "disp_epe_clean_mean", "{:.3f}"),
+    ("drop. − clean", "disp_epe_dropout_gap", "{:+.3f}"),
 )
+#: what losing a frame's own stereo signal costs a run: EPE drop. minus EPE clean (the probe); the
+#: part of a dropped frame's answer the other frames did not bring back
+GAP_KEY = "disp_epe_dropout_gap"
+#: the dropout probe's columns, shown only where some config has them
+PROBE_KEYS = ("disp_epe_dropout_mean", "disp_temp_epe_dropout_mean", "disp_epe_clean_mean", GAP_KEY)
 #: the goal of the seeded ablation (docs/results.md): lower than the reference on these by more
 #: than twice the larger seed std (the dropout keys where the data has dropout frames)
 CRITERION_KEYS = (("TEPE", "disp_temp_epe_mean"), ("EPE deg.", "disp_epe_degraded_mean"),
-                  ("EPE drop.", "disp_epe_dropout_mean"), ("TEPE drop.", "disp_temp_epe_dropout_mean"))
+                  ("EPE drop.", "disp_epe_dropout_mean"), ("TEPE drop.", "disp_temp_epe_dropout_mean"),
+                  ("drop. − clean", GAP_KEY))
+
+
+def with_gap(metrics: dict[str, float]) -> dict[str, float]:
+    """``metrics`` plus :data:`GAP_KEY` where the run has both the dropout and the clean EPE."""
+    drop, clean = metrics.get("disp_epe_dropout_mean"), metrics.get("disp_epe_clean_mean")
+    if drop is None or clean is None:
+        return dict(metrics)
+    return {**metrics, GAP_KEY: drop - clean}
 
 
 def compose_config(
@@ -152,7 +170,7 @@ def run_ablation(
         "name": cfg.run.name,
         "run_dir": str(run_dir),
         "memory": OmegaConf.to_container(cfg.model.memory),
-        "metrics": dict(summary["aggregate"]),
+        "metrics": with_gap(summary["aggregate"]),
         "zero_tepe": summary.get("zero_tepe"),
         "memory_eval": summary.get("memory", {}),
         "seed": int(cfg.train.seed),
@@ -266,7 +284,7 @@ def format_seeded_table(groups: Sequence[dict[str, Any]], zero_tepe: Optional[fl
     """Markdown: mean ± std over seeds per config; α per scale (1/16, 1/8, 1/4) at the end, and the
     sign consistency of its gradient over training (when recorded). The dropout probe's columns
     are left out where no config has them (ordinary data)."""
-    columns = [c for c in SEEDED_COLUMNS if "dropout" not in c[1] or any(c[1] in g["stats"] for g in groups)]
+    columns = [c for c in SEEDED_COLUMNS if c[1] not in PROBE_KEYS or any(c[1] in g["stats"] for g in groups)]
     with_grad = any(g.get("alpha_grad") for g in groups)
     head = ["config", "seeds", *(c for c, _, _ in columns), "α (1/16, 1/8, 1/4)"]
     head += ["α-grad sign consistency"] if with_grad else []
@@ -406,13 +424,22 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
 
 
 def combine_runs(dirs: Sequence[Path]) -> list[dict[str, Any]]:
-    """The rows of ``<dir>/ablation.json`` for every dir, in order (a missing file is an error)."""
+    """The rows of ``<dir>/ablation.json`` for every dir, in order (a missing file is an error).
+
+    A row's metrics are re-read from its run's ``eval/result_eval.json`` where that exists, so
+    that evaluating a run's checkpoint again (``evaluate.py ... eval.output_dir=<run>/eval``, e.g.
+    after the evaluator gained a metric) updates the table without retraining."""
     rows: list[dict[str, Any]] = []
     for d in dirs:
         path = d / "ablation.json"
         if not path.is_file():
             raise SystemExit(f"--combine: {path} not found (an --out dir of an earlier ablate.py run)")
-        rows += json.loads(path.read_text())
+        for row in json.loads(path.read_text()):
+            result = Path(row.get("run_dir", "")) / "eval" / "result_eval.json"
+            if row.get("run_dir") and result.is_file():
+                row["metrics"] = json.loads(result.read_text())["aggregate"]
+            row["metrics"] = with_gap(row["metrics"])
+            rows.append(row)
     return rows
 
 

@@ -83,6 +83,33 @@ def test_combine_merges_runs_split_over_processes(ablate, tmp_path, capsys):
         ablate.main([])  # neither configs nor --combine: a usage error
 
 
+def test_combine_reads_each_runs_evaluation_and_derives_the_dropout_gap(ablate, tmp_path):
+    """A run evaluated again (its eval/result_eval.json) updates the combined table; drop. − clean
+    is each run's dropout EPE minus its clean-frame EPE, paired by seed like the rest."""
+    import json
+
+    rows = []
+    for config, gap in (("blind", 1.0), ("blind_ppm", 0.25)):
+        for s in range(3):
+            run = tmp_path / f"{config}_seed{s}"
+            (run / "eval").mkdir(parents=True)
+            fresh = {"disp_epe_mean": 2.0, "disp_epe_clean_mean": 2.0 + 0.1 * s,
+                     "disp_epe_dropout_mean": 2.0 + 0.1 * s + gap}
+            (run / "eval" / "result_eval.json").write_text(json.dumps({"aggregate": fresh}))
+            rows.append({**_row(config, s, 9.0, 9.0, 9.0), "run_dir": str(run), "steps": 5})
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "ablation.json").write_text(json.dumps(rows))
+    combined = ablate.combine_runs([tmp_path / "old"])
+    assert [r["metrics"]["disp_epe_mean"] for r in combined] == [2.0] * 6  # not the stale 9.0
+    assert combined[4]["metrics"][ablate.GAP_KEY] == pytest.approx(0.25)
+    paired = {c["metric"]: c for c in ablate.paired_differences(combined, "blind")}
+    assert paired["drop. − clean"]["differences"] == pytest.approx([0.75] * 3)
+    assert paired["drop. − clean"]["excludes_zero"]
+    header = ablate.format_seeded_table(ablate.group_seeds(combined)).splitlines()[0]
+    assert "| EPE clean | drop. − clean |" in header
+    assert ablate.with_gap({"disp_epe_dropout_mean": 1.0}) == {"disp_epe_dropout_mean": 1.0}
+
+
 def test_alpha_column_runs_coarse_to_fine(ablate):
     row = _row("buffer_ppm", 0, 1.0, 1.0, 1.0)
     row["memory_eval"] = {"1/4": {"alpha": 0.4, "share": 0.0, "entropy": 0.5},

@@ -119,6 +119,14 @@ def test_evaluator_reports_dropout_frames_and_the_oracle(tmp_path):
     assert summary["oracle_aggregate"]["disp_epe_dropout_mean"] < summary["aggregate"]["disp_epe_dropout_mean"]
     report = format_report(summary, results, columns)
     assert "EPE drop." in report and "oracle: previous clean frame's GT" in report
+    # the clean frames (no flag) are the rest, scored alone: mean |5 - gt| over their valid pixels
+    sample, first = ds[0], results[0]
+    clean = ~sample["dropout"].bool()
+    assert first.flag_frames["clean"] + first.flag_frames["dropout"] == first.frames
+    gt, valid = sample["disparity"][clean], sample["valid"][clean].bool()
+    expected = float((5.0 - gt.reshape(valid.shape))[valid].abs().mean())
+    assert first.flag_metrics["clean"]["disp_epe_clean_mean"] == pytest.approx(expected, rel=1e-5)
+    assert "EPE clean" in report and summary["aggregate"]["disp_epe_clean_mean"] > 0
 
 
 def _tiny(control: str, tmp_path: Path):

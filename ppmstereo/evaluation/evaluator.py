@@ -38,6 +38,7 @@ from ppmstereo.evaluation.inference import (
     windowed_inference_with_states,
 )
 from ppmstereo.evaluation.metrics import (
+    CLEAN_EPE_PREFIX,
     DEGRADED_EPE_PREFIX,
     DROPOUT_EPE_PREFIX,
     DROPOUT_TEPE_PREFIX,
@@ -168,8 +169,8 @@ class SequenceResult:
     frames: int
     metrics: dict[str, float] = field(default_factory=dict)
     zero_metrics: dict[str, float] = field(default_factory=dict)
-    flag_frames: dict[str, int] = field(default_factory=dict)  # per flag (FRAME_FLAGS): frames flagged
-    flag_metrics: dict[str, dict[str, float]] = field(default_factory=dict)  # per flag: metrics on them
+    flag_frames: dict[str, int] = field(default_factory=dict)  # per subset (SUBSETS): frames in it
+    flag_metrics: dict[str, dict[str, float]] = field(default_factory=dict)  # per subset: metrics on them
     oracle_metrics: dict[str, float] = field(default_factory=dict)  # dropout keys of the neighbour oracle
     memory: dict[str, dict[str, float]] = field(default_factory=dict)  # read-out diagnostics
 
@@ -284,10 +285,16 @@ def _score_all(
     return results
 
 
+#: the frame subsets scored apart: each flag, and on the dropout probe its unflagged frames
+SUBSETS = (*FRAME_FLAGS, "clean")
+
+
 def _score_flags(result: SequenceResult, sample: dict, pred: torch.Tensor, gt: torch.Tensor,
                  valid: torch.Tensor) -> None:
     """Metrics on the flagged frames: degraded-frame EPE; dropout-frame EPE and TEPE (the pairs
-    that contain one), and the same for the oracle that copies the previous clean frame's GT."""
+    that contain one), and the same for the oracle that copies the previous clean frame's GT;
+    on the probe also the EPE of the frames without any flag, the dropout EPE's reference (the
+    difference is what losing a frame's own stereo signal costs)."""
     if "degraded" in sample:
         flags = torch.as_tensor(sample["degraded"]).bool()
         result.flag_frames["degraded"] = int(flags.sum())
@@ -303,6 +310,11 @@ def _score_flags(result: SequenceResult, sample: dict, pred: torch.Tensor, gt: t
         result.flag_metrics["dropout"] = scores(pred, valid)
         if bool(flags.any()):
             result.oracle_metrics = scores(*previous_frame_oracle(gt, valid, flags))
+        clean = ~flags
+        if "degraded" in sample:
+            clean &= ~torch.as_tensor(sample["degraded"]).bool()
+        result.flag_frames["clean"] = int(clean.sum())
+        result.flag_metrics["clean"] = frame_subset_metrics(pred, gt, valid, clean, CLEAN_EPE_PREFIX)
 
 
 def _load(dataset: Any, index: int) -> dict:
@@ -337,7 +349,8 @@ COLUMNS: dict[str, tuple[str, str]] = {
 }
 TEMPORAL_COLUMNS = ("tepe", "temp_bad_1px", "temp_bad_3px")
 #: added after the spatial columns when the data has dropout frames (the dropout probe)
-DROPOUT_COLUMNS = [("EPE drop.", f"{DROPOUT_EPE_PREFIX}_mean"), ("TEPE drop.", f"{DROPOUT_TEPE_PREFIX}_mean")]
+DROPOUT_COLUMNS = [("EPE clean", f"{CLEAN_EPE_PREFIX}_mean"), ("EPE drop.", f"{DROPOUT_EPE_PREFIX}_mean"),
+                   ("TEPE drop.", f"{DROPOUT_TEPE_PREFIX}_mean")]
 
 
 def eval_columns(names: Sequence[str], tepe: str = "signed", dropout: bool = False) -> list[tuple[str, str]]:
@@ -480,8 +493,8 @@ def summarize(
     agg = aggregate((r.metrics, r.frames) for r in scored)
     # Flagged-frame metrics: weighted by each sequence's number of flagged frames (a frame mean;
     # dropout TEPE too, whose pairs number about twice the dropout frames).
-    counts = {flag: sum(r.flag_frames.get(flag, 0) for r in scored) for flag in FRAME_FLAGS}
-    for flag in FRAME_FLAGS:
+    counts = {flag: sum(r.flag_frames.get(flag, 0) for r in scored) for flag in SUBSETS}
+    for flag in SUBSETS:
         agg.update(aggregate((r.flag_metrics[flag], r.flag_frames[flag]) for r in scored if r.flag_frames.get(flag)))
     oracle = aggregate((r.oracle_metrics, r.flag_frames["dropout"]) for r in scored if r.oracle_metrics)
     memory = _memory_aggregate(results)

@@ -34,6 +34,7 @@ TEPE_ABS_PREFIX = "disp_temp_abs_epe"
 DEGRADED_EPE_PREFIX = "disp_epe_degraded"  # EPE over the degraded frames only (synthetic)
 DROPOUT_EPE_PREFIX = "disp_epe_dropout"  # EPE over the frames without stereo signal (the probe)
 DROPOUT_TEPE_PREFIX = "disp_temp_epe_dropout"  # TEPE over the frame pairs that contain one
+CLEAN_EPE_PREFIX = "disp_epe_clean"  # EPE over the probe's unflagged frames (the dropout EPE's reference)
 from ppmstereo.choices import TEPE_MODES  # noqa: E402,F401  (one table of every config choice)
 
 
@@ -226,6 +227,7 @@ __all__ = [
     "DEGRADED_EPE_PREFIX",
     "DROPOUT_EPE_PREFIX",
     "DROPOUT_TEPE_PREFIX",
+    "CLEAN_EPE_PREFIX",
     "EPE_PREFIX",
     "TEPE_ABS_PREFIX",
     "TEPE_MODES",
