@@ -26,7 +26,8 @@ and per seed the paired difference with a 95 % Student-t interval. On the dropou
 the dropped frames' EPE and TEPE, the clean frames' EPE and their difference (``drop. − clean``).
 Time per frame is measured once per config (seed 0). ``--combine DIR ...`` trains nothing and
 makes one seeded table (and criterion) from the ``ablation.json`` of earlier ``--out`` dirs, e.g.
-of configs split over two processes that ran side by side.
+of configs split over two processes that ran side by side; with ``--reevaluate`` it first scores
+every run's checkpoint again with the current evaluator.
 
 Columns follow the paper's Sintel tables: δ3px (% of pixels with EPE > 3), TEPE, δt1px and
 δt3px (% of temporal errors > 1 / 3 px), plus EPE so that TEPE is never read alone, and the
@@ -156,16 +157,12 @@ def run_ablation(
     cfg: DictConfig, timing_shape: Sequence[int], command: list[str], timed: bool = True
 ) -> dict[str, Any]:
     """Train, evaluate and (if ``timed``) time one config; returns its table row."""
-    from ppmstereo.evaluation.evaluator import run_evaluation
     from ppmstereo.training import run_training
 
     run_dir = Path(run_training(cfg, command=command))
     checkpoint = run_dir / "checkpoints" / "last.pt"
     records = require_finished(checkpoint, int(cfg.train.steps))
-    eval_cfg = OmegaConf.merge(
-        cfg, OmegaConf.from_dotlist([f"checkpoint={checkpoint}", f"eval.output_dir={run_dir / 'eval'}"])
-    )
-    summary = run_evaluation(eval_cfg)
+    summary = evaluate_run(cfg, run_dir)
     row: dict[str, Any] = {
         "name": cfg.run.name,
         "run_dir": str(run_dir),
@@ -180,6 +177,30 @@ def run_ablation(
     if timed:
         row.update(measure_model(checkpoint, cfg, *timing_shape))
     return row
+
+
+def evaluate_run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
+    """Evaluate ``<run_dir>/checkpoints/last.pt`` with ``cfg``'s eval and data sections into
+    ``<run_dir>/eval``; returns the evaluator's summary."""
+    from ppmstereo.evaluation.evaluator import run_evaluation
+
+    checkpoint = run_dir / "checkpoints" / "last.pt"
+    overrides = OmegaConf.from_dotlist([f"checkpoint={checkpoint}", f"eval.output_dir={run_dir / 'eval'}"])
+    return run_evaluation(OmegaConf.merge(cfg, overrides))
+
+
+def reevaluate_runs(rows: Sequence[dict[str, Any]]) -> None:
+    """Evaluate every row's finished run again with this code's evaluator (the config stored in its
+    checkpoint, migrated: the data and eval settings it was trained and scored with), in place:
+    its ``eval/`` and the row's metrics and read-out statistics are replaced."""
+    from ppmstereo.config import config_from_dict
+
+    for row in rows:
+        run_dir = Path(row["run_dir"])
+        payload = require_finished(run_dir / "checkpoints" / "last.pt", int(row["steps"]))
+        summary = evaluate_run(config_from_dict(payload["config"]), run_dir)
+        row["metrics"] = with_gap(summary["aggregate"])
+        row["memory_eval"] = summary.get("memory", {})
 
 
 def require_finished(checkpoint: Path, steps: int) -> dict[str, Any]:
@@ -415,11 +436,16 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--combine", nargs="+", type=Path, default=None, metavar="DIR",
                    help="train nothing: one seeded table from the ablation.json of earlier --out dirs "
                         "(e.g. runs split over two processes), written to --out")
+    p.add_argument("--reevaluate", action="store_true",
+                   help="with --combine: evaluate every run's checkpoint again first, with this code's "
+                        "evaluator and the config stored in the checkpoint (e.g. after a metric was added)")
     args = p.parse_args(argv)
     if args.seeds < 1:
         p.error("--seeds must be >= 1")
     if not args.ablations and not args.combine:
         p.error("give ablation configs, or --combine DIR ...")
+    if args.reevaluate and not args.combine:
+        p.error("--reevaluate goes with --combine DIR ...")
     return args
 
 
@@ -471,6 +497,8 @@ def main(argv: Optional[Sequence[str]] = None) -> list[dict[str, Any]]:
     args = parse_args(argv)
     if args.combine:
         rows = combine_runs(args.combine)
+        if args.reevaluate:
+            reevaluate_runs(rows)
         steps = sorted({r.get("steps") for r in rows})
         seeds = max(sum(1 for r in rows if r.get("config") == c) for c in {r.get("config") for r in rows})
         table = write_report(rows, args.out.resolve(), True, args.reference,

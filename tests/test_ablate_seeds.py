@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import pytest
+import torch
 
 from _scripts import load_script
 
@@ -108,6 +109,34 @@ def test_combine_reads_each_runs_evaluation_and_derives_the_dropout_gap(ablate, 
     header = ablate.format_seeded_table(ablate.group_seeds(combined)).splitlines()[0]
     assert "| EPE clean | drop. − clean |" in header
     assert ablate.with_gap({"disp_epe_dropout_mean": 1.0}) == {"disp_epe_dropout_mean": 1.0}
+
+
+def test_reevaluate_scores_each_finished_run_again_with_its_stored_config(ablate, tmp_path):
+    import json
+
+    from omegaconf import OmegaConf
+
+    from ppmstereo.checkpoint import save_checkpoint
+    from ppmstereo.config import load_config
+    from ppmstereo.model import build_model
+
+    cfg = load_config(str(ROOT / "configs" / "train" / "synthetic.yaml"), [
+        "data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.num_test=2",
+        "data.synthetic.eval_frames=6", "data.synthetic.degraded_prob=0.0", "data.synthetic.dropout_prob=0.5",
+        "eval.iters=2", "eval.kernel_size=6", "eval.device=cpu", "eval.baselines=false", "train.steps=5"])
+    torch.manual_seed(0)
+    run = tmp_path / "out" / "buffer_ppm_seed0"
+    save_checkpoint(run / "checkpoints" / "last.pt", {
+        "config": OmegaConf.to_container(cfg), "model": build_model(cfg.model).state_dict(), "step": 5})
+    stale = {**_row("buffer_ppm", 0, 9.0, 9.0, 9.0), "run_dir": str(run), "steps": 5}
+    (tmp_path / "out" / "ablation.json").write_text(json.dumps([stale]))
+    rows = ablate.main(["--combine", str(tmp_path / "out"), "--reevaluate", "--out", str(tmp_path / "all")])
+    saved = json.loads((run / "eval" / "result_eval.json").read_text())["aggregate"]
+    assert rows[0]["metrics"]["disp_epe_mean"] == saved["disp_epe_mean"] != 9.0
+    assert rows[0]["metrics"][ablate.GAP_KEY] == pytest.approx(
+        saved["disp_epe_dropout_mean"] - saved["disp_epe_clean_mean"])
+    with pytest.raises(SystemExit):
+        ablate.main(["--reevaluate", str(ROOT / "configs" / "ablation" / "buffer_ppm.yaml")])
 
 
 def test_alpha_column_runs_coarse_to_fine(ablate):
