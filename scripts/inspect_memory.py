@@ -4,6 +4,7 @@
     python scripts/inspect_memory.py CHECKPOINT --split test --index 3 --frames 20 --out runs/inspect
     python scripts/inspect_memory.py --init configs/train/synthetic.yaml --set model.memory.qk_init=tied
     python scripts/inspect_memory.py CHECKPOINT --clips 0 1 2 3      # summary over 4 clips, map of the first
+    python scripts/inspect_memory.py CHECKPOINT --clips 0 1 2 3 --knockout   # EPE with the read-out off
 
 One clip (default: the first of the checkpoint config's synthetic test split, cut to
 ``eval.kernel_size`` frames, i.e. one evaluation window) runs once through the model in eval mode
@@ -19,7 +20,11 @@ or ``dropout`` (the probe's frames without stereo signal) are marked red on both
 log #keys, read-out share, self mass, pick distance), which is also printed. On data with dropout
 frames it adds, per scale and averaged over ``--clips``, how the memory treats them
 (:func:`flagged_picks`: how often the other frames pick them against chance, the attention mass
-they get, and their confidence u against the clean frames'). Drawn with OpenCV and numpy.
+they get, and their confidence u against the clean frames'). ``--knockout`` also predicts each clip
+twice with the evaluation's windowed inference, read-out on and off
+(``ppmstereo.memory.readout_knocked_out``: every alpha 0, the rest as trained), and reports the EPE
+of the dropped, degraded and clean frames both ways (:func:`knockout`): how much the trained
+network uses its memory. Drawn with OpenCV and numpy.
 """
 
 from __future__ import annotations
@@ -54,6 +59,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--frames", type=int, default=None, help="frames of the clip (default eval.kernel_size)")
     p.add_argument("--iters", type=int, default=None, help="iterations N (default eval.iters)")
     p.add_argument("--queries", type=int, default=256, help="probed query positions per frame")
+    p.add_argument("--knockout", action="store_true",
+                   help="also the EPE per frame kind with every read-out switched off (alpha = 0)")
     p.add_argument("--train-mode", action="store_true", help="run the model in training mode (as in training)")
     p.add_argument("--out", type=Path, default=None, help="output dir (default: next to the checkpoint, or runs/inspect)")
     return p.parse_args(argv)
@@ -180,6 +187,39 @@ def render(records: dict[str, dict], degraded: np.ndarray, title: str) -> np.nda
     return fig
 
 
+def frame_kind_epe(pred: torch.Tensor, sample: dict) -> dict[str, float]:
+    """EPE of ``pred`` (T, 1, H, W) on the clip's dropped, degraded and clean (unflagged) frames."""
+    from ppmstereo.evaluation.metrics import frame_subset_metrics
+
+    gt, valid = sample["disparity"], sample["valid"]
+    flagged = torch.zeros(gt.shape[0], dtype=torch.bool)
+    out = {}
+    for flag in ("dropout", "degraded"):
+        if flag in sample:
+            frames = torch.as_tensor(sample[flag]).bool()
+            flagged |= frames
+            out.update(frame_subset_metrics(pred, gt, valid, frames, flag))
+    out.update(frame_subset_metrics(pred, gt, valid, ~flagged, "clean"))
+    return {k[: -len("_mean")]: v for k, v in out.items() if k.endswith("_mean")}
+
+
+def knockout(model: torch.nn.Module, sample: dict, ev: Any) -> dict[str, float]:
+    """``{kind: EPE, kind_off: EPE with every read-out off}`` for kind in dropout / degraded /
+    clean (those the clip has), with the evaluation's windowed inference and settings ``ev``."""
+    from ppmstereo.evaluation.inference import windowed_inference
+    from ppmstereo.memory import readout_knocked_out
+
+    def predict() -> torch.Tensor:
+        return windowed_inference(model, sample["left"], sample["right"], kernel_size=ev.kernel_size,
+                                  stride=ev.stride, iters=ev.iters, amp=ev.amp, windows=ev.windows)
+
+    model.eval()
+    on = frame_kind_epe(predict(), sample)
+    with readout_knocked_out(model):
+        off = frame_kind_epe(predict(), sample)
+    return {**on, **{f"{k}_off": v for k, v in off.items()}}
+
+
 def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
     from ppmstereo.data import build_dataset
     from ppmstereo.memory.stats import mean_summaries, stats_record, summarize_states
@@ -190,7 +230,7 @@ def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
     dataset = build_dataset(cfg.data, args.split)
     frames = args.frames or cfg.eval.kernel_size
     iters = args.iters or cfg.eval.iters
-    summaries, dropout, first = [], [], None
+    summaries, dropout, knocked, first = [], [], [], None
     for index in args.clips:
         sample = dataset[index]
         sample = {k: (v[:frames] if isinstance(v, torch.Tensor) else v) for k, v in sample.items()}
@@ -200,6 +240,8 @@ def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
             flags = np.asarray(sample["dropout"], bool)
             dropout.append({name: flagged_picks(stats_record(s.stats), flags)
                             for name, s in zip(SCALE_NAMES, states) if s.stats})
+        if args.knockout:
+            knocked.append({"all": knockout(model, sample, cfg.eval)})
         if first is None:
             first = (index, sample, states)
     index, sample, states = first
@@ -226,6 +268,8 @@ def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
     }
     if dropout:
         report["dropout_picks"] = mean_summaries(dropout)
+    if knocked:
+        report["knockout"] = mean_summaries(knocked)["all"]  # mean over the clips
     (out_dir / f"memory_{name}.json").write_text(json.dumps(report, indent=1) + "\n")
     if records:
         title = f"{source} | {name} | {cfg.model.memory.policy}, K={cfg.model.memory.k}, N={iters}"
@@ -242,6 +286,12 @@ def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
         print(f"dropout frames, as the other frames read them:\n{'scale':6} " + " ".join(f"{k:>10}" for k in keys))
         for scale, values in report["dropout_picks"].items():
             print(f"{scale:6} " + " ".join(f"{values.get(k, float('nan')):10.4f}" for k in keys))
+    if report.get("knockout"):
+        ko = report["knockout"]
+        print("EPE with the read-out on / off (every alpha 0), mean over the clips:")
+        for kind in ("dropout", "degraded", "clean"):
+            if kind in ko:
+                print(f"  {kind:9} {ko[kind]:.4f} / {ko[kind + '_off']:.4f}")
     return report
 
 

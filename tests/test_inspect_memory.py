@@ -58,6 +58,37 @@ def test_dropout_probe_report(inspect, tmp_path):
     assert 0.0 < quarter["u_flagged"] < 1.0 and len(report["scales"]["1/4"]["confidence"][0]) == 4
 
 
+def test_knockout_reports_the_epe_with_the_read_out_off(inspect, tmp_path):
+    """alpha = 0 (a fresh model): the read-out adds nothing, so on == off exactly; alpha = 0.5: it
+    changes the prediction, and the knock-out restores it afterwards."""
+    args = ["--init", str(ROOT / "configs" / "train" / "synthetic.yaml"), "--frames", "4", "--iters", "2",
+            "--knockout", "--out", str(tmp_path), "--set", *SMALL, "data.synthetic.dropout_prob=1.0",
+            "data.synthetic.degraded_prob=0.0", "eval.kernel_size=4", "eval.iters=2"]
+    closed = inspect.main(args)["knockout"]
+    assert set(closed) == {"dropout", "dropout_off", "clean", "clean_off"}
+    assert closed["dropout"] == closed["dropout_off"] and closed["clean"] == closed["clean_off"]
+    opened = inspect.main(args + ["model.memory.alpha_init=0.5"])["knockout"]
+    assert opened["dropout"] != opened["dropout_off"] and opened["dropout_off"] == pytest.approx(closed["dropout"], abs=1e-4)
+
+
+def test_readout_knocked_out_zeroes_and_restores_every_alpha():
+    import torch
+
+    from ppmstereo.config import load_config
+    from ppmstereo.memory import AttentionMemory, readout_knocked_out
+    from ppmstereo.model import build_model
+
+    cfg = load_config(str(ROOT / "configs" / "train" / "synthetic.yaml"), [*SMALL, "model.memory.alpha_init=0.3"])
+    model = build_model(cfg.model)
+    alphas = [m.alpha for m in model.modules() if isinstance(m, AttentionMemory)]
+    with readout_knocked_out(model) as n:
+        assert n == 3 and all(float(a.detach()) == 0.0 for a in alphas)
+    assert all(float(a.detach()) == pytest.approx(0.3) for a in alphas)
+    with pytest.raises(RuntimeError), readout_knocked_out(model):
+        raise RuntimeError("restored on errors too")
+    assert all(float(a.detach()) == pytest.approx(0.3) for a in alphas) and alphas[0].requires_grad
+
+
 def test_init_model_writes_png_and_json(inspect, tmp_path, capsys):
     report = inspect.main(["--init", str(ROOT / "configs" / "train" / "synthetic.yaml"), "--set", *SMALL,
                            "model.memory.k=2", "--frames", "4", "--iters", "2", "--clips", "0", "1",

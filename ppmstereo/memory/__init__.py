@@ -28,7 +28,9 @@ from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selecti
 from .play import LearnedTemporalPE, SinusoidTemporalPE
 from .policies import FullSelector, PPMSelector, RandomSelector
 from .qam import build_qam, official_softmax_scale
-from .readout import QK_INITS, READOUT_DTYPES, V_INITS, AttentionMemory, NoMemory, attend, init_qk, init_v
+from .readout import (
+    QK_INITS, READOUT_DTYPES, V_INITS, AttentionMemory, NoMemory, attend, init_qk, init_v, readout_knocked_out,
+)
 
 from ppmstereo.choices import (  # noqa: F401  (re-exported)
     PE_KINDS,
@@ -134,4 +136,5 @@ __all__ = [
     "init_qk",
     "init_v",
     "build_selector",
+    "readout_knocked_out",
 ]

@@ -12,8 +12,9 @@ the release (``alpha_init``), so a fresh model starts as the no-memory baseline.
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import replace
-from typing import Optional
+from typing import Iterator, Optional
 
 import torch
 import torch.nn.functional as F
@@ -391,3 +392,24 @@ class AttentionMemory(_ProjectedValues):
             mass=mass.reshape(b, t, kk),
             confidence=None if confidence is None else confidence.detach().float().mean((2, 3, 4)),
         )
+
+
+@contextmanager
+def readout_knocked_out(model: nn.Module) -> Iterator[int]:
+    """Every read-out of ``model`` switched off while the block runs: each
+    :class:`AttentionMemory`'s alpha is set to 0, so F_agg = F_cost and everything else is as
+    trained; the alphas are restored afterwards, also on an error. Yields how many read-outs it
+    switched off. Against the same model with the read-out on, this says how much the trained
+    network *uses* the memory (a causal test; alpha's size alone does not say it, since the layers
+    after it can scale its output)."""
+    memories = [m for m in model.modules() if isinstance(m, AttentionMemory)]
+    saved = [m.alpha.detach().clone() for m in memories]
+    try:
+        with torch.no_grad():
+            for m in memories:
+                m.alpha.zero_()
+        yield len(memories)
+    finally:
+        with torch.no_grad():
+            for m, a in zip(memories, saved):
+                m.alpha.copy_(a)
