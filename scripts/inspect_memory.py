@@ -188,19 +188,16 @@ def render(records: dict[str, dict], degraded: np.ndarray, title: str) -> np.nda
 
 
 def frame_kind_epe(pred: torch.Tensor, sample: dict) -> dict[str, float]:
-    """EPE of ``pred`` (T, 1, H, W) on the clip's dropped, degraded and clean (unflagged) frames."""
+    """EPE of ``pred`` (T, 1, H, W) on each of the clip's frame subsets (the evaluator's: dropped,
+    degraded, clean) that has frames."""
+    from ppmstereo.evaluation.evaluator import frame_subsets
     from ppmstereo.evaluation.metrics import frame_subset_metrics
 
-    gt, valid = sample["disparity"], sample["valid"]
-    flagged = torch.zeros(gt.shape[0], dtype=torch.bool)
     out = {}
-    for flag in ("dropout", "degraded"):
-        if flag in sample:
-            frames = torch.as_tensor(sample[flag]).bool()
-            flagged |= frames
-            out.update(frame_subset_metrics(pred, gt, valid, frames, flag))
-    out.update(frame_subset_metrics(pred, gt, valid, ~flagged, "clean"))
-    return {k[: -len("_mean")]: v for k, v in out.items() if k.endswith("_mean")}
+    for name, frames in frame_subsets(sample).items():
+        out.update({name: v for k, v in frame_subset_metrics(pred, sample["disparity"], sample["valid"],
+                                                             frames, name).items() if k == f"{name}_mean"})
+    return out
 
 
 def knockout(model: torch.nn.Module, sample: dict, ev: Any) -> dict[str, float]:

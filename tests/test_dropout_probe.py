@@ -164,3 +164,12 @@ def test_blind_control_trains_every_parameter(tmp_path):
     missing = [n for n, p in model.named_parameters() if p.requires_grad and (p.grad is None or not torch.isfinite(p.grad).all())]
     assert not missing
     assert not any(".time_attn." in n for n, _ in model.named_parameters())
+
+
+def test_frame_subsets_clean_is_the_frames_without_any_flag():
+    from ppmstereo.evaluation.evaluator import frame_subsets
+
+    both = frame_subsets({"degraded": torch.tensor([0, 1, 0, 0]), "dropout": torch.tensor([0, 0, 1, 0])})
+    assert both["clean"].tolist() == [True, False, False, True] and both["dropout"].dtype == torch.bool
+    assert frame_subsets({"degraded": torch.tensor([1, 0])})["clean"].tolist() == [False, True]
+    assert frame_subsets({"left": torch.zeros(2)}) == {}  # real datasets carry no flags

@@ -285,23 +285,33 @@ def _score_all(
     return results
 
 
-#: the frame subsets scored apart: each flag, and on the dropout probe its unflagged frames
+#: the frame subsets scored apart: each flag, and the frames without any (see frame_subsets)
 SUBSETS = (*FRAME_FLAGS, "clean")
+
+
+def frame_subsets(sample: dict) -> dict[str, torch.Tensor]:
+    """(T,) bool masks of a sample's frame subsets: each flag of ``FRAME_FLAGS`` it carries, and
+    ``clean``, the frames without any flag (the dropped frames' reference: the difference is what
+    losing a frame's own stereo signal costs). Empty for data without flags."""
+    subsets = {flag: torch.as_tensor(sample[flag]).bool() for flag in FRAME_FLAGS if flag in sample}
+    if subsets:
+        subsets["clean"] = ~torch.stack(list(subsets.values())).any(0)
+    return subsets
 
 
 def _score_flags(result: SequenceResult, sample: dict, pred: torch.Tensor, gt: torch.Tensor,
                  valid: torch.Tensor) -> None:
-    """Metrics on the flagged frames: degraded-frame EPE; dropout-frame EPE and TEPE (the pairs
-    that contain one), and the same for the oracle that copies the previous clean frame's GT;
-    on the probe also the EPE of the frames without any flag, the dropout EPE's reference (the
-    difference is what losing a frame's own stereo signal costs)."""
-    if "degraded" in sample:
-        flags = torch.as_tensor(sample["degraded"]).bool()
-        result.flag_frames["degraded"] = int(flags.sum())
-        result.flag_metrics["degraded"] = frame_subset_metrics(pred, gt, valid, flags)
-    if "dropout" in sample:
-        flags = torch.as_tensor(sample["dropout"]).bool()
-        result.flag_frames["dropout"] = int(flags.sum())
+    """Metrics on the frame subsets (:func:`frame_subsets`): degraded-frame and clean-frame EPE;
+    dropout-frame EPE and TEPE (the pairs that contain one), and the same for the oracle that
+    copies the previous clean frame's GT."""
+    subsets = frame_subsets(sample)
+    for name, flags in subsets.items():
+        result.flag_frames[name] = int(flags.sum())
+    for name, prefix in (("degraded", DEGRADED_EPE_PREFIX), ("clean", CLEAN_EPE_PREFIX)):
+        if name in subsets:
+            result.flag_metrics[name] = frame_subset_metrics(pred, gt, valid, subsets[name], prefix)
+    if "dropout" in subsets:
+        flags = subsets["dropout"]
 
         def scores(p: torch.Tensor, m: torch.Tensor) -> dict[str, float]:
             return {**frame_subset_metrics(p, gt, m, flags, DROPOUT_EPE_PREFIX),
@@ -310,11 +320,6 @@ def _score_flags(result: SequenceResult, sample: dict, pred: torch.Tensor, gt: t
         result.flag_metrics["dropout"] = scores(pred, valid)
         if bool(flags.any()):
             result.oracle_metrics = scores(*previous_frame_oracle(gt, valid, flags))
-        clean = ~flags
-        if "degraded" in sample:
-            clean &= ~torch.as_tensor(sample["degraded"]).bool()
-        result.flag_frames["clean"] = int(clean.sum())
-        result.flag_metrics["clean"] = frame_subset_metrics(pred, gt, valid, clean, CLEAN_EPE_PREFIX)
 
 
 def _load(dataset: Any, index: int) -> dict:
