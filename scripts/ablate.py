@@ -298,7 +298,7 @@ def _pm(stat: tuple[float, float], spec: str) -> str:
     mean, std = stat
     if mean is None or math.isnan(mean):
         return "–"
-    return f"{spec.format(mean)} ± {spec.format(std)}"
+    return f"{spec.format(mean)} ± {spec.replace('+', '').format(std)}"  # a signed mean, an unsigned std
 
 
 def format_seeded_table(groups: Sequence[dict[str, Any]], zero_tepe: Optional[float] = None) -> str:

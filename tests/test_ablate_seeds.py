@@ -108,6 +108,7 @@ def test_combine_reads_each_runs_evaluation_and_derives_the_dropout_gap(ablate, 
     assert paired["drop. − clean"]["excludes_zero"]
     header = ablate.format_seeded_table(ablate.group_seeds(combined)).splitlines()[0]
     assert "| EPE clean | drop. − clean |" in header
+    assert ablate._pm((0.5, 0.25), "{:+.3f}") == "+0.500 ± 0.250"
     assert ablate.with_gap({"disp_epe_dropout_mean": 1.0}) == {"disp_epe_dropout_mean": 1.0}
 
 
