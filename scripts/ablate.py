@@ -452,9 +452,9 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
 def combine_runs(dirs: Sequence[Path]) -> list[dict[str, Any]]:
     """The rows of ``<dir>/ablation.json`` for every dir, in order (a missing file is an error).
 
-    A row's metrics are re-read from its run's ``eval/result_eval.json`` where that exists, so
-    that evaluating a run's checkpoint again (``evaluate.py ... eval.output_dir=<run>/eval``, e.g.
-    after the evaluator gained a metric) updates the table without retraining."""
+    A row's metrics and read-out statistics are re-read from its run's ``eval/result_eval.json``
+    where that exists, so that a run evaluated again (``--reevaluate``, or ``evaluate.py ...
+    eval.output_dir=<run>/eval``) updates the table without retraining."""
     rows: list[dict[str, Any]] = []
     for d in dirs:
         path = d / "ablation.json"
@@ -463,7 +463,8 @@ def combine_runs(dirs: Sequence[Path]) -> list[dict[str, Any]]:
         for row in json.loads(path.read_text()):
             result = Path(row.get("run_dir", "")) / "eval" / "result_eval.json"
             if row.get("run_dir") and result.is_file():
-                row["metrics"] = json.loads(result.read_text())["aggregate"]
+                saved = json.loads(result.read_text())
+                row["metrics"], row["memory_eval"] = saved["aggregate"], saved.get("memory", {})
             row["metrics"] = with_gap(row["metrics"])
             rows.append(row)
     return rows

@@ -96,13 +96,15 @@ def test_combine_reads_each_runs_evaluation_and_derives_the_dropout_gap(ablate, 
             (run / "eval").mkdir(parents=True)
             fresh = {"disp_epe_mean": 2.0, "disp_epe_clean_mean": 2.0 + 0.1 * s,
                      "disp_epe_dropout_mean": 2.0 + 0.1 * s + gap}
-            (run / "eval" / "result_eval.json").write_text(json.dumps({"aggregate": fresh}))
+            memory = {"1/4": {"alpha": 0.5, "share": 0.1, "entropy": 0.4}}
+            (run / "eval" / "result_eval.json").write_text(json.dumps({"aggregate": fresh, "memory": memory}))
             rows.append({**_row(config, s, 9.0, 9.0, 9.0), "run_dir": str(run), "steps": 5})
     (tmp_path / "old").mkdir()
     (tmp_path / "old" / "ablation.json").write_text(json.dumps(rows))
     combined = ablate.combine_runs([tmp_path / "old"])
     assert [r["metrics"]["disp_epe_mean"] for r in combined] == [2.0] * 6  # not the stale 9.0
     assert combined[4]["metrics"][ablate.GAP_KEY] == pytest.approx(0.25)
+    assert combined[0]["memory_eval"]["1/4"]["alpha"] == 0.5  # the read-out statistics too
     paired = {c["metric"]: c for c in ablate.paired_differences(combined, "blind")}
     assert paired["drop. − clean"]["differences"] == pytest.approx([0.75] * 3)
     assert paired["drop. − clean"]["excludes_zero"]
