@@ -200,15 +200,16 @@ def frame_kind_epe(pred: torch.Tensor, sample: dict) -> dict[str, float]:
     return out
 
 
-def knockout(model: torch.nn.Module, sample: dict, ev: Any) -> dict[str, float]:
+def knockout(model: torch.nn.Module, sample: dict, ev: Any, iters: int) -> dict[str, float]:
     """``{kind: EPE, kind_off: EPE with every read-out off}`` for kind in dropout / degraded /
-    clean (those the clip has), with the evaluation's windowed inference and settings ``ev``."""
+    clean (those the clip has), with the evaluation's windowed inference and windows ``ev`` at
+    ``iters`` iterations (the script's ``--iters``, like its read-out statistics)."""
     from ppmstereo.evaluation.inference import windowed_inference
     from ppmstereo.memory import readout_knocked_out
 
     def predict() -> torch.Tensor:
         return windowed_inference(model, sample["left"], sample["right"], kernel_size=ev.kernel_size,
-                                  stride=ev.stride, iters=ev.iters, amp=ev.amp, windows=ev.windows)
+                                  stride=ev.stride, iters=iters, amp=ev.amp, windows=ev.windows)
 
     model.eval()
     on = frame_kind_epe(predict(), sample)
@@ -238,7 +239,7 @@ def main(argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
             dropout.append({name: flagged_picks(stats_record(s.stats), flags)
                             for name, s in zip(SCALE_NAMES, states) if s.stats})
         if args.knockout:
-            knocked.append({"all": knockout(model, sample, cfg.eval)})
+            knocked.append({"all": knockout(model, sample, cfg.eval, iters)})
         if first is None:
             first = (index, sample, states)
     index, sample, states = first
