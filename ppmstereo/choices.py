@@ -27,6 +27,7 @@ SOFTMAX_SCALES = ("sqrt", "official")
 QK_INITS = ("default", "tied")
 V_INITS = ("default", "identity")
 READOUT_DTYPES = ("auto", "bf16")
+RESUME_MISMATCH = ("refuse", "allow")  # train.resume_mismatch (ppmstereo/training/resume_check.py)
 GAMMA_MODES = ("paper", "official")
 CONF_TARGETS = ("paper", "official")
 POOLINGS = ("mean", "per_frame")
@@ -70,6 +71,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "data.test[].windows": EVAL_WINDOWS,
     "train.amp": AMP_MODES,
     "train.val_amp": VAL_AMP_MODES,
+    "train.resume_mismatch": RESUME_MISMATCH,
     "eval.method": METHODS,
     "eval.windows": WINDOW_MODES,
     "eval.amp": AMP_MODES,

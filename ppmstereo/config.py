@@ -273,6 +273,9 @@ class TrainConfig:
     val_amp: str = "auto"
     dist_timeout_minutes: float = 30.0  # a collective waiting longer fails the job (NCCL watchdog)
     stop_signals: List[str] = field(default_factory=lambda: ["SIGTERM", "SIGUSR1"])  # save last.pt, exit
+    # resuming last.pt with a changed experiment: refuse (exit 2, keys named) | allow (keys logged);
+    # what may always change is listed in ppmstereo/training/resume_check.py (docs/cluster.md)
+    resume_mismatch: str = "refuse"
     log_every: int = 10
     image_every: int = 200
     max_nonfinite: int = 5  # stop after this many non-finite losses in a row

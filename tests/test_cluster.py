@@ -13,7 +13,7 @@ import torch.multiprocessing as mp
 from ppmstereo.config import load_config
 from ppmstereo.errors import UserError
 from ppmstereo.training import loop
-from ppmstereo.training.distributed import DistInfo, check_shared_dir
+from ppmstereo.training.distributed import DistInfo, any_true, check_shared_dir
 from ppmstereo.training.loop import validate, validation_shard
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +40,15 @@ def _worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
         info = DistInfo(rank=rank, world_size=world)
         cfg = load_config(CONFIG, TINY)
         metrics = validate(_model(cfg), cfg, torch.device("cpu"), info)
+        # a stop on rank 1 only, before the second turn: both ranks end there (rank 1 has no
+        # second sequence, and still takes its turn at the collective)
+        turns = []
+
+        def stop_on_rank1_second_turn() -> bool:
+            turns.append(1)
+            return any_true(rank == 1 and len(turns) == 2, info)
+
+        stopped = validate(_model(cfg), cfg, torch.device("cpu"), info, should_stop=stop_on_rank1_second_turn)
         shared = Path(out_dir) / "shared"
         shared.mkdir(exist_ok=True)
         check_shared_dir(shared, info)  # one directory: passes
@@ -50,7 +59,8 @@ def _worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
             refused = ""
         except UserError as exc:
             refused = str(exc)
-        result = {"metrics": metrics, "shard": list(validation_shard(3, info)), "refused": refused}
+        result = {"metrics": metrics, "shard": list(validation_shard(3, info)), "refused": refused,
+                  "stopped": stopped, "turns": len(turns)}
         (Path(out_dir) / f"rank{rank}.json").write_text(json.dumps(result))
     finally:
         dist.destroy_process_group()
@@ -67,6 +77,7 @@ def test_two_ranks_validate_different_clips_and_combine_to_one_process(tmp_path)
         for key, value in single.items():
             assert r["metrics"][key] == pytest.approx(value, rel=1e-6, abs=1e-9), key
         assert "not shared by every rank" in r["refused"] and "[1]" in r["refused"]
+        assert r["stopped"] is None and r["turns"] == 2
 
 
 def test_val_amp_auto_is_bf16_on_cuda_only():

@@ -82,21 +82,33 @@ def test_command_files_exist(page, tokens):
         assert matches, f"{page}: {' '.join(tokens)} names {path}, which does not exist"
 
 
-TRAIN_EVAL = [(p, c) for p, c in COMMANDS if any(Path(t).name in ENTRY for t in c)]
+def _entry(token: str) -> str:
+    """train.py / evaluate.py, or train.py for a job script (scripts/slurm/*.sbatch passes the
+    arguments after its name to train.py verbatim); '' for anything else."""
+    name = Path(token).name
+    return "train.py" if name.endswith(".sbatch") else name if name in ENTRY else ""
+
+
+TRAIN_EVAL = [(p, c) for p, c in COMMANDS if any(_entry(t) for t in c)]
+
+
+def test_job_script_commands_are_checked():
+    assert any(t.endswith(".sbatch") for _, c in TRAIN_EVAL for t in c)
 
 
 @pytest.mark.parametrize("page,tokens", TRAIN_EVAL, ids=[f"{p}:{' '.join(c)[:60]}" for p, c in TRAIN_EVAL])
 def test_train_and_evaluate_configs_compose(page, tokens):
-    i = next(i for i, t in enumerate(tokens) if Path(t).name in ENTRY)
+    i = next(i for i, t in enumerate(tokens) if _entry(t))
     args = tokens[i + 1:]
-    default = str(ROOT / ENTRY[Path(tokens[i]).name])
+    entry = _entry(tokens[i])
+    default = str(ROOT / ENTRY[entry])
     kept = [a for a in args if not PLACEHOLDER.search(a)]
     if "--config" in args:
         config = args[args.index("--config") + 1]
         assert (ROOT / config).is_file(), f"{page}: no config {config}"
         kept = [a for a in kept if a not in ("--config", config)]
         kept = ["--config", str(ROOT / config), *kept]
-    if Path(tokens[i]).name == "train.py":  # train.py's own options (--dry-run, --gpus)
+    if entry == "train.py":  # train.py's own options (--dry-run, --gpus, --status)
         import train
 
         cfg, _, _ = parse_config(kept, default, "docs test", add_options=train._options)

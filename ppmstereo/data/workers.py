@@ -1,19 +1,47 @@
-"""Loader worker set-up: one compute thread per worker, for torch and for OpenCV.
+"""Loader worker set-up: one compute thread per worker, stop signals left to the main process.
 
 PyTorch already limits each ``DataLoader`` worker to one intra-op thread; OpenCV does not, and
 every worker would start a pool of all the machine's cores for its image decoding and resizing
 (8 ranks x 8 workers on a 64-core node: 4096 threads competing for 64 cores).
 ``cv2.setNumThreads(0)`` runs OpenCV's functions on the calling thread.
+
+torchrun forwards a stop signal to each worker's whole process group, loader workers included
+(docs/cluster.md). A loader worker must survive it: the training process saves ``last.pt`` at
+the next step boundary and still reads batches until then. So the workers ignore the stop
+signals (``init_loader_worker(ignore=...)``) and are forked (:func:`loader_context`): a forked
+worker runs the parent's flag-only handler until it ignores the signal, whereas a worker started
+by ``spawn`` or ``forkserver`` (Python 3.14's default) would die of SIGUSR1's default action in
+that window, and a forkserver process that got the signal would start no more workers.
 """
 
 from __future__ import annotations
 
+import functools
+import multiprocessing
+import signal
+from typing import Callable, Optional, Sequence
+
 import cv2
 
 
-def init_loader_worker(worker_id: int) -> None:
-    """``DataLoader(worker_init_fn=...)``: OpenCV on the worker's own thread only."""
+def init_loader_worker(worker_id: int, ignore: Sequence[str] = ()) -> None:
+    """``DataLoader(worker_init_fn=...)``: OpenCV on the worker's own thread only; the signals
+    named in ``ignore`` (e.g. ``SIGUSR1``) ignored."""
     cv2.setNumThreads(0)
+    for name in ignore:
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
-__all__ = ["init_loader_worker"]
+def loader_worker_init(stop_signals: Sequence[str]) -> Callable[[int], None]:
+    """The ``worker_init_fn`` of a training loader whose process stops on ``stop_signals``."""
+    return functools.partial(init_loader_worker, ignore=tuple(str(s) for s in stop_signals))
+
+
+def loader_context(num_workers: int) -> Optional[str]:
+    """``fork`` where the platform has it and the loader has workers, else the default."""
+    if num_workers > 0 and "fork" in multiprocessing.get_all_start_methods():
+        return "fork"
+    return None
+
+
+__all__ = ["init_loader_worker", "loader_context", "loader_worker_init"]

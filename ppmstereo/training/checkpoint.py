@@ -51,7 +51,6 @@ from ppmstereo.checkpoint import (  # noqa: F401  (re-exported: the old import p
 )
 
 
-from ppmstereo.config import migrate
 from ppmstereo.training.distributed import barrier, gather_objects
 
 if TYPE_CHECKING:  # the loop's bundle of model, optimizer, schedule, logger (duck-typed here)
@@ -77,7 +76,7 @@ class TrainState:
 
 def restore_training_state(tr: "Trainer", payload: dict, path: Path) -> TrainState:
     """Load every piece of training state from a checkpoint payload."""
-    _warn_config_changes(tr, payload.get("config", {}))
+    # (a changed config was checked before the run directory was written: resume_check.py)
     load_state_dict_strict(tr.bare_model, payload["model"], f"checkpoint {path}")
     tr.optimizer.load_state_dict(payload["optimizer"])
     _restore_schedule(tr, payload["scheduler"], int(payload["step"]))
@@ -124,24 +123,6 @@ def _restore_schedule(tr: "Trainer", saved: dict, step: int) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         tr.scheduler.step()  # sets the lr of step ``step`` on the new schedule
-
-
-def _warn_config_changes(tr: "Trainer", stored: dict) -> None:
-    """Resuming with a different config is allowed (e.g. more steps) but logged."""
-    now = OmegaConf.to_container(tr.cfg)
-    flat_now, flat_old = _flatten(now), _flatten(migrate(stored) if stored else stored)
-    changed = sorted(k for k in set(flat_now) | set(flat_old) if flat_now.get(k) != flat_old.get(k))
-    if changed:
-        tr.logger.warning(f"config differs from the checkpoint's in {changed}")
-
-
-def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(tree, dict):
-        out: dict[str, Any] = {}
-        for key, value in tree.items():
-            out.update(_flatten(value, f"{prefix}{key}."))
-        return out
-    return {prefix[:-1]: tree}
 
 
 def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:

@@ -16,7 +16,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 import torch
@@ -27,6 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 from ppmstereo.checkpoint import load_checkpoint, load_pretrained, unwrap_model
 from ppmstereo.data.faults import ON_ERROR, TooManyBadSamples, load_or_replace
 from ppmstereo.errors import UserError
+from ppmstereo.run_status import read_status, write_status
 from ppmstereo.runtime import autocast, computes_on_cpu, flush_denormals, set_tf32
 from ppmstereo.training.alpha_signs import count_alpha_signs
 from ppmstereo.training.checkpoint import TrainState, restore_training_state, save_training_checkpoint
@@ -49,6 +50,7 @@ from ppmstereo.training.optim import (
     build_optimizer,
     build_scheduler,
 )
+from ppmstereo.training.resume_check import refuse_other_experiment
 from ppmstereo.training.signals import StopRequest, TrainingStopped
 
 
@@ -154,7 +156,7 @@ def build_train_loader(
 ) -> tuple[SeededDataset, ResumableShardSampler, DataLoader]:
     """Training dataset, this rank's sampler and the loader (per-process ``train.batch_size``)."""
     from ppmstereo.data import build_dataset, collate_stereo
-    from ppmstereo.data.workers import init_loader_worker
+    from ppmstereo.data.workers import loader_context, loader_worker_init
 
     dataset = SeededDataset(build_dataset(cfg.data, "train"), seed=cfg.train.seed, on_error=cfg.data.on_error)
     sampler = ResumableShardSampler(
@@ -173,7 +175,9 @@ def build_train_loader(
         collate_fn=collate_stereo,
         drop_last=True,
         pin_memory=info.device.type == "cuda",
-        worker_init_fn=init_loader_worker,  # OpenCV on one thread per worker
+        # OpenCV on one thread per worker; workers forked and deaf to the stop signals
+        worker_init_fn=loader_worker_init(cfg.train.stop_signals),
+        multiprocessing_context=loader_context(cfg.train.num_workers),
         # Own generator: creating an iterator must not draw from the global torch RNG.
         generator=torch.Generator().manual_seed(cfg.train.seed),
     )
@@ -313,7 +317,7 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
             save_training_checkpoint(tr, state)
         if validate_now:
             validate_and_record(tr, state)
-        if tr.stop is not None and any_true(tr.stop.requested is not None, tr.info):
+        if stop_requested(tr):
             stop_at_boundary(tr, state, saved)
         tick = time.perf_counter()
         if state.step >= cfg.steps:
@@ -463,13 +467,19 @@ def validation_shard(count: int, info: Optional[DistInfo]) -> range:
 
 @torch.no_grad()
 def validate(
-    model: nn.Module, cfg: DictConfig, device: torch.device, info: Optional[DistInfo] = None
-) -> dict[str, float]:
+    model: nn.Module, cfg: DictConfig, device: torch.device, info: Optional[DistInfo] = None,
+    should_stop: Optional[Callable[[], bool]] = None,
+) -> Optional[dict[str, float]]:
     """Windowed inference (docs/protocol.md) + sequence metrics on ``cfg.data.val``, frame-weighted.
 
     With ``info`` of a distributed run every rank evaluates its shard (:func:`validation_shard`);
     the per-sequence results are gathered and combined in sequence order on every rank, the
     numbers one process gets.
+
+    Args:
+        should_stop: asked before each sequence, by every rank the same number of times (a
+            collective decision, e.g. a stop signal on any rank); when it says so the validation
+            ends there and None is returned, so a stop waits for one sequence, not the whole pass.
     """
     from ppmstereo.data import build_dataset
     from ppmstereo.evaluation.inference import windowed_inference
@@ -481,7 +491,15 @@ def validate(
     model.eval()
     amp = validation_amp(cfg, device)
     results = []
-    for index in validation_shard(count, info):
+    shard = list(validation_shard(count, info))
+    turns = -(-count // info.world_size) if info is not None and info.enabled else count
+    for turn in range(turns):  # as many turns on every rank, so should_stop stays collective
+        if should_stop is not None and should_stop():
+            model.train(was_training)
+            return None
+        if turn >= len(shard):
+            continue
+        index = shard[turn]
         sample = dataset[index]
         if "disparity" not in sample:
             raise UserError(f"validation set {cfg.data.val[0].name!r} has no ground truth")
@@ -500,29 +518,40 @@ def validate(
     return aggregate([(m, n) for _, m, n in results]) if results else {}
 
 
-def stop_at_boundary(tr: Trainer, state: TrainState, saved: bool) -> None:
+def stop_requested(tr: Trainer) -> bool:
+    """Whether a stop signal reached any rank (a collective: every rank must ask)."""
+    return tr.stop is not None and any_true(tr.stop.requested is not None, tr.info)
+
+
+def stop_at_boundary(tr: Trainer, state: TrainState, saved: bool, during: str = "") -> None:
     """A stop signal arrived: save ``last.pt`` (unless this step just did) and end the run."""
     if not saved:
         save_training_checkpoint(tr, state)
     what = tr.stop.requested or "a stop signal on another rank"
-    raise TrainingStopped(f"stopped by {what} at step {state.step}; checkpoints/last.pt is saved and the "
-                          "same command resumes")
+    raise TrainingStopped(f"stopped by {what} at step {state.step}{during}; checkpoints/last.pt is saved and "
+                          "the same command resumes", signal=tr.stop.requested)
 
 
-def run_validation(tr: Trainer, step: int) -> None:
-    """Validate on every rank's shard, combine, log on rank 0 (the allocator's cache released first)."""
+def run_validation(tr: Trainer, step: int) -> bool:
+    """Validate on every rank's shard, combine, log on rank 0 (the allocator's cache released
+    first); False if a stop signal ended it early (nothing is logged then)."""
     start = time.perf_counter()
     if tr.info.device.type == "cuda":
         torch.cuda.empty_cache()  # the training step's cached blocks, for the validation windows
-    metrics = validate(tr.bare_model, tr.cfg, tr.info.device, tr.info)
+    metrics = validate(tr.bare_model, tr.cfg, tr.info.device, tr.info, should_stop=lambda: stop_requested(tr))
     if tr.info.device.type == "cuda":
         torch.cuda.empty_cache()
+    if metrics is None:
+        tr.logger.info(f"validation at step {step} interrupted by a stop signal; a resumed run validates "
+                       "that step first")
+        return False
     if tr.info.is_main:
         tr.logger.scalars(step, metrics, "val")
         text = " ".join(f"{k}={v:.4g}" for k, v in sorted(metrics.items()))
         tr.logger.info(f"validation at step {step} ({time.perf_counter() - start:.1f}s, "
                        f"{tr.info.world_size} rank(s)): {text}")
     barrier(tr.info)
+    return True
 
 
 def validation_due(cfg: DictConfig, step: int) -> bool:
@@ -532,7 +561,10 @@ def validation_due(cfg: DictConfig, step: int) -> bool:
 
 
 def validate_and_record(tr: Trainer, state: TrainState) -> None:
-    run_validation(tr, state.step)
+    """Validate ``state.step``, whose checkpoint is on disk already; a stop during it ends the run
+    (:class:`TrainingStopped`) with the step still to validate."""
+    if not run_validation(tr, state.step):
+        stop_at_boundary(tr, state, saved=True, during=" (during its validation)")
     state.validated_step = state.step
 
 
@@ -584,25 +616,55 @@ def _run_training(cfg: DictConfig, command: Optional[list[str]]) -> Path:
     tr: Optional[Trainer] = None
     previous = configure_determinism(cfg, info.device)
     stop = StopRequest.install(cfg.train.stop_signals)
+    run_dir: Optional[Path] = None  # set once the run directory is ours to write
     try:
-        run_dir = prepare_run_dir(cfg, command, info)
+        # before anything is written: a changed experiment must not take over this run's files
+        changes = refuse_other_experiment(cfg, Path(cfg.run.dir) / cfg.run.name, info)
+        run_dir = prepare_run_dir(cfg, command, info)  # its barrier: every rank's handlers are in
         check_shared_dir(run_dir, info)
         seed_everything(cfg.train.seed + info.rank)
         tr = build_trainer(cfg, info, run_dir)
         tr.stop = stop
+        if changes.allowed or changes.refused:
+            tr.logger.warning(f"resuming with a changed config (train.resume_mismatch={cfg.train.resume_mismatch}): "
+                              f"{changes.describe('refused')}{'; ' if changes.refused else ''}{changes.describe('allowed')}")
         state = restore_or_init(tr)
+        _report(tr, "running", state.step)
         tr.logger.start(state.step)
         try:
             _train_to_end(tr, state)
         except TrainingStopped as stopped:
             tr.logger.info(str(stopped))
+            _report(tr, "stopped", state.step, signal=stopped.signal)
+        else:
+            _report(tr, "finished", state.step)
         return run_dir
+    except BaseException as exc:
+        if run_dir is not None and info.is_main:
+            _report_failure(run_dir, cfg, exc)
+        raise
     finally:
         stop.uninstall()
         if tr is not None:
             tr.logger.close()
         cleanup_distributed()
         restore_determinism(previous)
+
+
+def _report(tr: Trainer, state: str, step: int, **extra: Any) -> None:
+    """Rank 0 writes ``status.json`` (ppmstereo/run_status.py)."""
+    if tr.info.is_main:
+        write_status(tr.run_dir, state, step, tr.cfg.train.steps, **extra)
+
+
+def _report_failure(run_dir: Path, cfg: DictConfig, exc: BaseException) -> None:
+    """``failed`` with the error, at the step ``last.pt`` holds (the previous record's)."""
+    previous = read_status(run_dir) or {}
+    error = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
+    try:
+        write_status(run_dir, "failed", int(previous.get("step", 0)), cfg.train.steps, error=error)
+    except OSError:
+        pass  # the error that ended the run is the one to report
 
 
 def _train_to_end(tr: Trainer, state: TrainState) -> None:

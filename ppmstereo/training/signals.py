@@ -1,9 +1,10 @@
-"""Stop signals: a preempted or requeued job saves ``last.pt`` at the next step boundary and exits.
+"""Stop signals: a stopped or requeued job saves ``last.pt`` at the next step boundary and exits.
 
-SLURM sends SIGTERM before it kills a job (and can send SIGUSR1 ahead of its time limit with
-``#SBATCH --signal=USR1@120``); torchrun forwards SIGTERM to its workers. The handler only
-records the signal; the training loop checks the flag after every step (all ranks together, so
-they stop at the same step), writes the checkpoint and ends the run cleanly.
+SLURM sends SIGTERM before it kills a job, and the shipped job scripts (``scripts/slurm/``) get
+SIGUSR1 ahead of the time limit and forward it through torchrun, which passes it to its workers
+(docs/cluster.md). The handler only records the signal; the training loop checks the flag after
+every step and between validation sequences (all ranks together, so they stop at the same
+point), writes the checkpoint, records ``stopped`` in ``status.json`` and ends the run, exit 0.
 """
 
 from __future__ import annotations
@@ -14,7 +15,12 @@ from typing import Optional, Sequence
 
 
 class TrainingStopped(Exception):
-    """The run stopped early, on a signal, after saving ``last.pt``."""
+    """The run stopped early, on a signal, after saving ``last.pt``; ``signal`` names it (None:
+    the signal reached another rank only)."""
+
+    def __init__(self, message: str, signal: Optional[str] = None) -> None:
+        super().__init__(message)
+        self.signal = signal
 
 
 class StopRequest:
