@@ -86,11 +86,11 @@ def status_line(run_dir: Path) -> str:
 
 
 def main(argv: Optional[list[str]] = None) -> None:
-    """``python -m ppmstereo.run_status RUN_DIR``: :func:`status_line`, without importing torch
-    (job scripts poll it)."""
+    """``python ppmstereo/run_status.py RUN_DIR``: :func:`status_line`, without importing torch
+    or the package (job scripts poll it)."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        sys.exit("usage: python -m ppmstereo.run_status RUN_DIR")
+        sys.exit("usage: python ppmstereo/run_status.py RUN_DIR")
     print(status_line(Path(args[0])))
 
 

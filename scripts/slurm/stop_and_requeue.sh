@@ -31,21 +31,23 @@ ppm_check_repo() {
         ppm_log "no train.py in $PPM_REPO: submit from the repository root or set PPMSTEREO_ROOT"
         exit 2
     fi
-    ppm_status > /dev/null || { ppm_log "train.py refused the arguments: $*"; exit 2; }
+    ppm_status > /dev/null || { ppm_log "train.py refused the arguments: ${PPM_ARGS[*]}"; exit 2; }
 }
 
 # STATE STEP STEPS JOB_ID RESTART of the run the train.py arguments name. The first call asks
-# train.py (it parses the config) for the status file's path; later ones read that file alone.
-PPM_STATUS_FILE=""
+# train.py (it parses the config, about 2 s) where the run is; later ones read its status.json
+# alone (ppmstereo/run_status.py imports neither torch nor the package).
+PPM_RUN_DIR=""
 ppm_status() {
-    local line
-    if [ -z "$PPM_STATUS_FILE" ]; then
+    local line s1 s2 s3 s4 s5 path
+    if [ -z "$PPM_RUN_DIR" ]; then
         line=$(python "$PPM_REPO/train.py" "${PPM_ARGS[@]}" --status) || return 1
-        PPM_STATUS_FILE="${line##* }"
     else
-        line=$(python -m ppmstereo.run_status "$(dirname "$PPM_STATUS_FILE")") || return 1
+        line=$(python "$PPM_REPO/ppmstereo/run_status.py" "$PPM_RUN_DIR") || return 1
     fi
-    echo "${line% *}"
+    read -r s1 s2 s3 s4 s5 path <<< "$line"  # the path (last) may hold spaces
+    PPM_RUN_DIR="${path%/*}"
+    echo "$s1 $s2 $s3 $s4 $s5"
 }
 
 # Whether this launch's training processes have their stop handlers installed: the status says
