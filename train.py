@@ -41,9 +41,11 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         print(status_line(Path(cfg.run.dir) / cfg.run.name))
         return
     if args.dry_run:
-        from ppmstereo.training.dry_run import plan_recipe, print_plan
+        from ppmstereo.training.dry_run import check_launch, plan_recipe, print_plan
 
         print_plan(plan_recipe(cfg, gpus=args.gpus))
+        for line in check_launch(cfg, gpus=args.gpus):  # raises on what the job would die of
+            print(line)
         return
     from ppmstereo.training import run_training
 

@@ -250,7 +250,14 @@ class RunConfig:
 @dataclass
 class TrainConfig:
     steps: int = 2000
-    batch_size: int = 2  # per process
+    batch_size: int = 2  # per process and micro-batch
+    # micro-batches per optimizer step: global batch = batch_size x processes x accumulate_steps;
+    # the step equals that many ranks' (ppmstereo/training/loop.py train_step, docs/training.md)
+    accumulate_steps: int = 1
+    # recompute each refinement iteration in backward instead of keeping its activations
+    # (torch.utils.checkpoint, use_reentrant=False): less memory, about one more forward of the
+    # update blocks per step, the same gradients (docs/training.md)
+    activation_checkpointing: bool = False
     lr: float = 3e-4
     weight_decay: float = 1e-5
     eps: float = 1e-8

@@ -26,6 +26,7 @@ from typing import Any, Optional
 
 import torch
 import torch.nn.functional as F
+from torch.utils.checkpoint import checkpoint
 from torch import Tensor, nn
 
 from ppmstereo.correlation import Correlation1D
@@ -140,6 +141,9 @@ class PPMStereo(nn.Module):
         self.hidden_dim = hidden_dim
         self.train_iters, self.test_iters = train_iters, test_iters
         self.handoff_sign = HANDOFF_SIGNS[handoff]
+        # train.activation_checkpointing: recompute each refinement iteration in backward
+        # (set by the trainer; a training-time memory saving that leaves the numbers unchanged)
+        self.activation_checkpointing = False
 
     def init_memory_states(self, batch: int, frames: int, device: torch.device, *, trace: bool = False,
                            stats: bool = False, stats_queries: int = PROBE_QUERIES) -> list[MemoryState]:
@@ -249,23 +253,45 @@ class PPMStereo(nn.Module):
         h, w = flow.shape[-2:]
         fine = resize_flow(flow, (4 * h, 4 * w))  # what a scale with no iterations (N = 1) hands on
         result = _ScaleResult()
+        recompute = self.activation_checkpointing and self.training and torch.is_grad_enabled()
         for n in range(steps):
             last = n == steps - 1
             upsampled = self.training or last
             flow = flow.detach()  # RAFT: no gradient through the lookup position
-            it = block.step(net=net, inp=inp, flow=flow, corr_volume=corr_volume, motion_state=motion_state,
-                            memory=memory, keys=keys, memory_state=state, frames=frames, static=static,
-                            with_mask=upsampled)
+            args = (block, corr_volume, inp, keys, static, memory, frames, full_size, upsampled,
+                    self.training or emits, flow, net, motion_state, state)
+            if recompute:  # the iteration's activations are recomputed in backward, not kept
+                it, flow, up, disp = checkpoint(self._iteration, *args, use_reentrant=False)
+            else:
+                it, flow, up, disp = self._iteration(*args)
             net, motion_state, state = it.net, it.motion_state, it.memory_state
-            flow = flow + it.delta
             if not upsampled:
                 continue
-            # The last iteration's x4 flow is also what the release hands to the next scale.
-            fine = block.mask.upsample(flow, it.mask, frames)
-            if self.training or emits:
-                result.add(-resize_flow(fine, full_size)[:, :1], it.confidence, full_size, frames, last)
+            fine = up  # the last iteration's x4 flow is also what the release hands to the next scale
+            if disp is not None:
+                result.add(disp, it.confidence, full_size, frames, last)
         result.carry, result.state = _ScaleCarry(fine, net, motion_state), state
         return result
+
+    @staticmethod
+    def _iteration(block: UpdateBlock, corr_volume: Any, inp: Tensor, keys: Any, static: Any, memory: Any,
+                   frames: int, full_size: tuple[int, int], upsampled: bool, full: bool, flow: Tensor,
+                   net: Tensor, motion_state: Any, state: MemoryState) -> tuple[Any, Tensor, Any, Any]:
+        """One refinement iteration: the update step, the new flow, its x4 upsampling (when
+        ``upsampled``) and the full-size disparity (when ``full``).
+
+        A function of its inputs alone, with no side effect: the memory state it returns is a new
+        object (its trace and diagnostics new lists), so when activation checkpointing runs it
+        again in backward the recomputed records are discarded and each is kept once.
+        """
+        it = block.step(net=net, inp=inp, flow=flow, corr_volume=corr_volume, motion_state=motion_state,
+                        memory=memory, keys=keys, memory_state=state, frames=frames, static=static,
+                        with_mask=upsampled)
+        flow = flow + it.delta
+        if not upsampled:
+            return it, flow, None, None
+        fine = block.mask.upsample(flow, it.mask, frames)
+        return it, flow, fine, (-resize_flow(fine, full_size)[:, :1] if full else None)
 
 
 @dataclass

@@ -85,7 +85,7 @@ def test_global_batch_may_not_change_but_its_split_may():
     same = config_changes(stored, load_config(None, ["train.batch_size=4"]), stored_world=8, world_size=4)
     assert same.refused == [] and same.allowed == [("train.batch_size", 2, 4)]
     fewer = config_changes(stored, load_config(None, ["train.batch_size=2"]), stored_world=8, world_size=4)
-    assert fewer.refused == [("global batch (train.batch_size x processes)", 16, 8)]
+    assert fewer.refused == [("global batch (train.batch_size x processes x train.accumulate_steps)", 16, 8)]
     with pytest.raises(ResumeMismatch, match=r"global batch .*: 16 -> 8"):
         check_resume(stored, load_config(None, ["train.batch_size=2"]), 8, 4, Path("runs/x"))
 

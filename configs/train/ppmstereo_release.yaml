@@ -42,6 +42,7 @@ loss:
   max_temporal_norm: 700          # valid only where sqrt(sum_t d_t^2) < 700 over the clip
 
 train:
+  device: cuda                    # a node whose CUDA is broken fails at once (train.device=cpu to try on a CPU)
   steps: 200000
   batch_size: 2                   # per GPU
   lr: 3.0e-4

@@ -43,6 +43,7 @@ model:
   train_iters: 10
 
 train:
+  device: cuda                    # a node whose CUDA is broken fails at once (train.device=cpu to try on a CPU)
   steps: 180000
   batch_size: 2                   # per GPU: 8 x 2 = 16 clips a step
   lr: 3.0e-4

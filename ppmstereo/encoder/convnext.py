@@ -141,7 +141,8 @@ class ConvNeXtFPNContext(nn.Module):
         if self.pretrained:
             return None
         return ("the frozen ConvNeXt-V2-Tiny context backbone has no pretrained weights: set "
-                "model.context.weights=/path/to/convnextv2_tiny.pt (a local file; nothing is downloaded), "
+                "model.context.weights=/path/to/convnextv2_tiny.pt (a local file; nothing is downloaded; the "
+                "ConvNeXt-V2 authors publish the ImageNet ConvNeXt-V2-Tiny weights with facebookresearch/ConvNeXt-V2), "
                 "or train.init_weights=<converted checkpoint>, or use model.context.kind=cnn|split")
 
     def train(self, mode: bool = True) -> "ConvNeXtFPNContext":

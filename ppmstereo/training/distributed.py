@@ -153,44 +153,57 @@ def check_replicas_in_sync(model: nn.Module, info: DistInfo) -> str:
 
 
 class ResumableShardSampler(Sampler[int]):
-    """Deterministic shuffled sharding with a start offset.
+    """Deterministic shuffled sharding with a start offset, in optimizer steps of micro-batches.
 
     Epoch ``e``'s order is ``randperm(n)`` under ``seed + e``, padded (by wrapping) to a multiple
-    of ``world_size``; rank ``r`` takes every ``world_size``-th index starting at ``r``, like
-    ``DistributedSampler``. ``set_epoch(e, start)`` makes the next iteration skip the first
-    ``start`` indices of this rank's shard.
+    of the virtual world size ``world_size * accumulate``; virtual rank ``v`` takes every
+    ``(world_size * accumulate)``-th index starting at ``v``, like ``DistributedSampler``. Rank
+    ``r`` reads virtual ranks ``r * accumulate + m`` for ``m < accumulate``, interleaved per step:
+    step ``s`` is micro-batch ``m = 0 .. accumulate - 1``, each the ``s``-th ``batch_size`` clips of
+    virtual rank ``r * accumulate + m``. So one process accumulating ``A`` micro-batches reads, in
+    each step, exactly the clips that ``A`` ranks without accumulation read (the gradient
+    accumulation contract, docs/training.md). Only whole steps are yielded.
+    ``set_epoch(e, start)`` makes the next iteration skip the first ``start`` indices.
     """
 
     def __init__(
         self, num_samples: int, rank: int = 0, world_size: int = 1, seed: int = 0,
-        shuffle: bool = True,
+        shuffle: bool = True, accumulate: int = 1, batch_size: int = 1,
     ) -> None:
         if num_samples < 1:
             raise ValueError("cannot sample from an empty dataset")
+        if accumulate < 1 or batch_size < 1:
+            raise ValueError(f"accumulate and batch_size must be >= 1, got {accumulate} and {batch_size}")
         self.num_samples, self.rank, self.world_size = num_samples, rank, world_size
         self.seed, self.shuffle = seed, shuffle
+        self.accumulate, self.batch_size = accumulate, batch_size
         self.epoch, self.start = 0, 0
-        self.per_rank = -(-num_samples // world_size)  # ceil
+        self.per_rank = -(-num_samples // (world_size * accumulate))  # per virtual rank, ceil
+        self.steps_per_epoch = self.per_rank // batch_size
 
     def set_epoch(self, epoch: int, start: int = 0) -> None:
         self.epoch, self.start = epoch, start
 
     def shard(self, epoch: int) -> list[int]:
-        """This rank's full index list for ``epoch``."""
+        """This rank's full index list for ``epoch``, step by step, micro-batch by micro-batch."""
         if self.shuffle:
             g = torch.Generator().manual_seed(self.seed + epoch)
             order = torch.randperm(self.num_samples, generator=g).tolist()
         else:
             order = list(range(self.num_samples))
-        total = self.per_rank * self.world_size
+        virtual = self.world_size * self.accumulate
+        total = self.per_rank * virtual
         order = (order * (-(-total // len(order))))[:total]
-        return order[self.rank :: self.world_size]
+        first = self.rank * self.accumulate
+        shards = [order[v::virtual] for v in range(first, first + self.accumulate)]
+        b = self.batch_size
+        return [i for s in range(self.steps_per_epoch) for shard in shards for i in shard[s * b:(s + 1) * b]]
 
     def __iter__(self) -> Iterator[int]:
         return iter(self.shard(self.epoch)[self.start :])
 
     def __len__(self) -> int:
-        return self.per_rank - self.start
+        return self.steps_per_epoch * self.batch_size * self.accumulate - self.start
 
 
 def wrap_ddp(model: nn.Module, info: DistInfo, find_unused_parameters: bool = False) -> nn.Module:

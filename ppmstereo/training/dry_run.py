@@ -2,7 +2,10 @@
 
 Prints the clips each training dataset contributes (after its ``repeat``) and its share of the
 mixture, the global batch, the clips seen over the run (and how many passes over the mixture that
-is), and a projected wall time at the paper's pace. The pace: the paper trains 180k steps in about
+is), and a projected wall time at the paper's pace. It also refuses what the job would die of
+later (:func:`check_launch`): a frozen part without weights, a missing validation set, a resume
+that would be refused; and says where the run directory is and whether the run starts fresh or
+resumes. The pace: the paper trains 180k steps in about
 4.5 days on 8 A100s at 2 clips of 5 frames at 320x512 per GPU, i.e. a fixed time per frame-pixel
 per GPU-iteration; the projection scales that by this recipe's frames x pixels per GPU per step
 and its ``model.train_iters`` / 10. It is a scaling, not a measurement: the architecture, the
@@ -12,6 +15,7 @@ precision and the card change the real pace (``scripts/gpu_check.py`` measures a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 PAPER_SECONDS = 4.5 * 86400  # 180k steps "about 4.5 days" on 8 A100s (paper §4.1)
@@ -28,6 +32,7 @@ class RecipePlan:
     global_batch: int
     steps: int
     seconds: float  # projected wall time
+    accumulate: int = 1  # micro-batches per step (train.accumulate_steps)
 
     @property
     def total_clips(self) -> int:
@@ -53,7 +58,7 @@ def seconds_at_paper_pace(cfg: Any) -> float:
     height, width = cfg.data.augment.crop_size if cfg.data.augment.enabled else (cfg.data.synthetic.height,
                                                                               cfg.data.synthetic.width)
     frames = max(spec.sample_len for spec in cfg.data.train)
-    per_gpu = cfg.train.batch_size * frames * height * width * cfg.model.train_iters
+    per_gpu = cfg.train.batch_size * cfg.train.accumulate_steps * frames * height * width * cfg.model.train_iters
     return cfg.train.steps * per_gpu * paper_unit  # data parallel: a step's time is one GPU's share
 
 
@@ -62,8 +67,67 @@ def plan_recipe(cfg: Any, gpus: int) -> RecipePlan:
     from ppmstereo.data import build_spec_dataset
 
     parts = [(_describe(spec), len(build_spec_dataset(cfg.data, "train", spec))) for spec in cfg.data.train]
-    return RecipePlan(parts=parts, gpus=gpus, global_batch=cfg.train.batch_size * gpus, steps=cfg.train.steps,
-                      seconds=seconds_at_paper_pace(cfg))
+    return RecipePlan(parts=parts, gpus=gpus, global_batch=cfg.train.batch_size * cfg.train.accumulate_steps * gpus,
+                      steps=cfg.train.steps, seconds=seconds_at_paper_pace(cfg), accumulate=cfg.train.accumulate_steps)
+
+
+def check_launch(cfg: Any, gpus: int) -> list[str]:
+    """What the job would die of after start-up, checked now; the lines to print.
+
+    - the run directory: resumes ``last.pt`` (from which step; a resume the config check would
+      refuse raises :class:`~ppmstereo.training.resume_check.ResumeMismatch` here), fine-tunes
+      from ``train.init_weights`` (the file must exist), or starts fresh, in which case every
+      frozen part needs its weights (the model is built on the meta device to ask it);
+    - the validation set is built (a missing split would fail at the first validation).
+
+    Raises:
+        UserError (or FileNotFoundError, naming the path) for each of these.
+    """
+    from ppmstereo.checkpoint import load_checkpoint
+    from ppmstereo.errors import UserError
+    from ppmstereo.training.resume_check import check_resume
+
+    run_dir = Path(cfg.run.dir) / cfg.run.name
+    last = run_dir / "checkpoints" / "last.pt"
+    if last.is_file():
+        payload = load_checkpoint(last, mmap=True)
+        changes = check_resume(payload.get("config") or {}, cfg, int(payload.get("world_size", 1)), gpus, run_dir)
+        start = f"resumes checkpoints/last.pt at step {payload['step']}"
+        if changes.allowed or changes.refused:
+            start += f" (changed: {changes.describe('allowed')}{'; ' if changes.refused else ''}{changes.describe('refused')})"
+    elif cfg.train.init_weights:
+        if not Path(cfg.train.init_weights).is_file():
+            raise UserError(f"train.init_weights: file not found: {cfg.train.init_weights}")
+        start = f"starts fresh from train.init_weights={cfg.train.init_weights}"
+    else:
+        _check_frozen_parts(cfg)
+        start = "starts fresh"
+    lines = [f"run directory  {run_dir.resolve()}: {start}"]
+    return lines + _check_validation(cfg)
+
+
+def _check_frozen_parts(cfg: Any) -> None:
+    """Build the model on the meta device (no memory, no compute) and ask its frozen parts."""
+    import torch
+
+    from ppmstereo.model import build_model
+    from ppmstereo.training.loop import check_frozen_weights
+
+    with torch.device("meta"):
+        model = build_model(cfg.model)
+    check_frozen_weights(model)
+
+
+def _check_validation(cfg: Any) -> list[str]:
+    from ppmstereo.data import build_dataset
+
+    if cfg.train.val_every < 0 or not cfg.data.val:
+        return ["validation     none (train.val_every=-1 or no data.val)"]
+    sequences = len(build_dataset(cfg.data, "val"))
+    used = sequences if cfg.train.val_max_sequences < 0 else min(sequences, cfg.train.val_max_sequences)
+    every = f"every {cfg.train.val_every} steps and " if cfg.train.val_every > 0 else ""
+    names = ", ".join(_describe(spec) for spec in cfg.data.val)
+    return [f"validation     {names}: {used} of {sequences} sequences, {every}at the end"]
 
 
 def print_plan(plan: RecipePlan, echo: Callable[[str], None] = print) -> None:
@@ -72,11 +136,13 @@ def print_plan(plan: RecipePlan, echo: Callable[[str], None] = print) -> None:
     for name, n in plan.parts:
         echo(f"  {name:<48s} {n:>10,d}  {100 * n / total:5.1f} %")
     echo(f"  {'total':<48s} {total:>10,d}")
-    echo(f"global batch   {plan.global_batch} = {plan.gpus} GPUs x {plan.global_batch // plan.gpus} clips")
+    per_gpu = plan.global_batch // plan.gpus
+    split = f" (micro-batches of {per_gpu // plan.accumulate} x {plan.accumulate})" if plan.accumulate > 1 else ""
+    echo(f"global batch   {plan.global_batch} = {plan.gpus} GPUs x {per_gpu} clips{split}")
     echo(f"clips seen     {plan.clips_seen:,d} over {plan.steps:,d} steps "
          f"({plan.clips_seen / total:.2f} passes over the mixture)")
     echo(f"wall time      {plan.seconds / 86400:.1f} days ({plan.seconds / 3600:.1f} h) projected at the paper's pace "
          f"(180k steps of 8 x 2 clips, 5 x 320x512, N = 10, in 4.5 days on 8 A100s)")
 
 
-__all__ = ["RecipePlan", "plan_recipe", "print_plan", "seconds_at_paper_pace"]
+__all__ = ["RecipePlan", "check_launch", "plan_recipe", "print_plan", "seconds_at_paper_pace"]

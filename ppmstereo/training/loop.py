@@ -11,6 +11,7 @@ weights, bit for bit, as an uninterrupted one, at any thread count.
 
 from __future__ import annotations
 
+import contextlib
 import random
 import time
 import warnings
@@ -159,13 +160,17 @@ def build_train_loader(
     from ppmstereo.data.workers import loader_context, loader_worker_init
 
     dataset = SeededDataset(build_dataset(cfg.data, "train"), seed=cfg.train.seed, on_error=cfg.data.on_error)
+    accumulate = cfg.train.accumulate_steps
+    if accumulate < 1:
+        raise UserError(f"train.accumulate_steps must be >= 1, got {accumulate}")
     sampler = ResumableShardSampler(
-        len(dataset), rank=info.rank, world_size=info.world_size, seed=cfg.train.seed
+        len(dataset), rank=info.rank, world_size=info.world_size, seed=cfg.train.seed,
+        accumulate=accumulate, batch_size=cfg.train.batch_size,
     )
-    if sampler.per_rank < cfg.train.batch_size:
+    if sampler.steps_per_epoch < 1:
         raise UserError(
-            f"training set has {len(dataset)} clips, fewer than batch_size {cfg.train.batch_size} "
-            f"x {info.world_size} process(es)"
+            f"training set has {len(dataset)} clips, fewer than one step's batch_size {cfg.train.batch_size} "
+            f"x {info.world_size} process(es) x accumulate_steps {accumulate}"
         )
     loader = DataLoader(
         dataset,
@@ -191,12 +196,19 @@ def build_trainer(cfg: DictConfig, info: DistInfo, run_dir: Path) -> Trainer:
 
     set_tf32(info.device, cfg.train.tf32)
     model = build_model(cfg.model).to(info.device)
+    model.activation_checkpointing = cfg.train.activation_checkpointing
     optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
     scheduler = build_scheduler(optimizer, cfg.train.lr, cfg.train.steps, cfg.train.pct_start)
     dataset, sampler, loader = build_train_loader(cfg, info)
     # DDP first, then compile, as PyTorch recommends: dynamo then splits the graph at DDP's bucket
     # boundaries so the gradient all-reduce overlaps the backward.
     wrapped: nn.Module = wrap_ddp(model, info, cfg.train.find_unused_parameters)
+    if cfg.train.compile and cfg.train.accumulate_steps > 1 and info.enabled:
+        raise UserError(
+            "train.compile=true with train.accumulate_steps > 1 on several processes is refused: the "
+            "micro-batches rely on DDP's no_sync, which is not tested through torch.compile here; "
+            "set train.compile=false, or train.accumulate_steps=1"
+        )
     if cfg.train.compile:
         wrapped = torch.compile(wrapped, backend=cfg.train.compile_backend)
     logger = RunLogger(run_dir, info.is_main, cfg.train.steps)
@@ -239,19 +251,56 @@ def check_frozen_weights(model: nn.Module) -> None:
         raise UserError("; ".join(problems))
 
 
-def train_step(tr: Trainer, batch: Any, memory_stats: bool = False) -> tuple[dict[str, float], bool, Any]:
-    """One forward/backward/update on a batch.
+def train_step(tr: Trainer, batches: Any, memory_stats: bool = False) -> tuple[dict[str, float], bool, Any]:
+    """One optimizer step over ``train.accumulate_steps`` micro-batches (a list; one batch alone
+    is taken as a list of one).
+
+    Each micro-batch's loss is scaled by 1/A and back-propagated, the gradients adding up; under
+    DDP the all-reduce runs on the last micro-batch only (``no_sync`` on the others), so the step
+    sees the gradient that ``world_size * A`` ranks without accumulation would (the loss is a
+    masked mean per micro-batch; DDP averages over ranks). A non-finite loss in any micro-batch
+    skips the whole step on every rank together.
 
     Args:
         memory_stats: also record the memory's read-out diagnostics in
-            ``out.memory_states`` (logging steps only; other steps compute none).
+            ``out.memory_states`` (logging steps only, last micro-batch; other steps compute none).
 
     Returns:
-        The loss metrics, whether the step was applied (False: non-finite loss on some rank, so
-        no rank updated), and the model output (for image logging).
+        The loss metrics (the micro-batches' mean), whether the step was applied (False: a
+        non-finite loss on some rank, so no rank updated), and the last micro-batch's model output
+        (for image logging).
     """
+    batches = list(batches) if isinstance(batches, (list, tuple)) else [batches]
     cfg, info = tr.cfg, tr.info
     tr.model.train()
+    tr.optimizer.zero_grad(set_to_none=True)
+    sums: dict[str, Any] = {}
+    finite = True
+    for m, batch in enumerate(batches):
+        last = m == len(batches) - 1
+        with _gradient_sync(tr.model, enabled=last):
+            loss, metrics, out = _micro_step(tr, batch, memory_stats and last, scale=1.0 / len(batches))
+        finite = finite and bool(torch.isfinite(loss))
+        for key, value in metrics.items():
+            sums[key] = sums[key] + value if key in sums else value
+    metrics = {k: v / len(batches) for k, v in sums.items()} if len(batches) > 1 else sums
+    if any_true(not finite, info):
+        tr.optimizer.zero_grad(set_to_none=True)
+        return metrics, False, out
+    if tr.scaler is not None:
+        tr.scaler.unscale_(tr.optimizer)
+        _clip(tr)
+        tr.scaler.step(tr.optimizer)
+        tr.scaler.update()
+    else:
+        _clip(tr)
+        tr.optimizer.step()
+    return metrics, True, out
+
+
+def _micro_step(tr: Trainer, batch: Any, memory_stats: bool, scale: float) -> tuple[torch.Tensor, dict, Any]:
+    """Forward and backward of one micro-batch, its loss scaled by ``scale``; (loss, metrics, out)."""
+    cfg, info = tr.cfg, tr.info
     batch = batch.to(info.device, non_blocking=True)  # pinned on CUDA: the copy overlaps
     kwargs = {}
     if memory_stats:
@@ -263,24 +312,21 @@ def train_step(tr: Trainer, batch: Any, memory_stats: bool = False) -> tuple[dic
         [p.float() for p in out.predictions], [c.float() for c in out.confidences],
         batch.disparity, batch.valid,
     )
-    tr.optimizer.zero_grad(set_to_none=True)
-    if any_true(not bool(torch.isfinite(loss)), info):
-        if info.enabled:
-            # Keep DDP's gradient all-reduce in step on every rank, with zero gradients.
-            sum(p.sum() for p in tr.model.parameters() if p.requires_grad).mul(0.0).backward()
-            tr.optimizer.zero_grad(set_to_none=True)
-        return metrics, False, out
+    scaled = loss * scale if scale != 1.0 else loss
     if tr.scaler is not None:
-        tr.scaler.scale(loss).backward()
-        tr.scaler.unscale_(tr.optimizer)
-        _clip(tr)
-        tr.scaler.step(tr.optimizer)
-        tr.scaler.update()
-    else:
-        loss.backward()
-        _clip(tr)
-        tr.optimizer.step()
-    return metrics, True, out
+        scaled = tr.scaler.scale(scaled)
+    # a non-finite loss is back-propagated too (its gradients are dropped): every rank runs the
+    # same backward passes, so DDP's all-reduce stays in step without a collective per micro-batch
+    scaled.backward()
+    return loss, metrics, out
+
+
+def _gradient_sync(model: nn.Module, enabled: bool) -> Any:
+    """DDP's ``no_sync`` unless ``enabled`` (the last micro-batch); a no-op without DDP."""
+    no_sync = getattr(model, "no_sync", None)
+    if enabled or no_sync is None:
+        return contextlib.nullcontext()
+    return no_sync()
 
 
 def _clip(tr: Trainer) -> None:
@@ -292,13 +338,15 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
     """Train from ``state``'s data position to the end of the epoch or ``train.steps``."""
     cfg = tr.cfg.train
     tr.dataset.set_epoch(state.epoch)
-    tr.sampler.set_epoch(state.epoch, start=state.index * cfg.batch_size)
+    tr.sampler.set_epoch(state.epoch, start=state.index * cfg.batch_size * cfg.accumulate_steps)
     tick = time.perf_counter()
-    for batch in tr.loader:
+    for batches in _steps(tr.loader, cfg.accumulate_steps):
         tr.meter["lr"] = tr.optimizer.param_groups[0]["lr"]  # the lr this step used
         stats_step = _is_log_step(tr, state.step + 1)
-        _count_replaced(tr, state, batch)
-        metrics, applied, out = train_step(tr, batch, memory_stats=stats_step)
+        for batch in batches:
+            _count_replaced(tr, state, batch)
+        metrics, applied, out = train_step(tr, batches, memory_stats=stats_step)
+        batch = batches[-1]
         if applied:  # gradients of this step are still there (all-reduced under DDP)
             count_alpha_signs(tr.bare_model, state.alpha_grad_signs)
         _step_schedule(tr, applied)
@@ -324,6 +372,17 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
             return
     state.epoch += 1
     state.index = 0
+
+
+def _steps(loader: DataLoader, accumulate: int) -> Any:
+    """The loader's micro-batches in lists of ``accumulate``, one list per optimizer step (the
+    sampler yields whole steps only)."""
+    group: list = []
+    for batch in loader:
+        group.append(batch)
+        if len(group) == accumulate:
+            yield group
+            group = []
 
 
 REPLACED_GRACE = 10  # replacements always tolerated, so that the first few clips cannot trip the rate
@@ -393,7 +452,8 @@ def _log_step(
         sums = meter.setdefault("sums", {})
         for key, value in metrics.items():
             sums[key] = sums[key] + value if key in sums else value
-    clips_per_s = tr.cfg.train.batch_size * tr.info.world_size * meter["steps"] / max(meter["seconds"], 1e-9)
+    clips_per_s = (tr.cfg.train.batch_size * tr.cfg.train.accumulate_steps * tr.info.world_size
+                   * meter["steps"] / max(meter["seconds"], 1e-9))
     if not _is_log_step(tr, state.step):
         tr.logger.progress(1, {"clips/s": clips_per_s, **tr.last_logged})
         return

@@ -130,6 +130,7 @@ def training_parts(cfg: Any) -> tuple[nn.Module, torch.optim.Optimizer, nn.Modul
     from ppmstereo.training.optim import build_optimizer
 
     model = build_model(cfg.model).train()
+    model.activation_checkpointing = bool(cfg.train.activation_checkpointing)
     optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
     return model, optimizer, build_loss(cfg.loss)
 

@@ -23,15 +23,15 @@ from ppmstereo.errors import UserError
 #: saving, logging and validation cadence, validation's own settings, the machinery (workers,
 #: timeouts, stop signals, device, backend, compile), where things are (``run.dir``, dataset
 #: roots copied per job, frozen parts' weight files), bad-file handling, the test-time iteration
-#: count and evaluation settings. ``train.batch_size`` may change only with the global batch
-#: unchanged (see :func:`global_batch`).
+#: count and evaluation settings. ``train.batch_size`` and ``train.accumulate_steps`` may change
+#: only with the global batch unchanged (see :func:`global_batch`).
 RESUMABLE_CHANGES: tuple[str, ...] = (
     "train.steps",
     "train.save_every", "train.keep_last", "train.log_every", "train.image_every",
     "train.val_every", "train.val_max_sequences", "train.val_amp",
     "train.num_workers", "train.dist_timeout_minutes", "train.stop_signals",
     "train.device", "train.ddp_backend", "train.compile", "train.compile_backend",
-    "train.resume_mismatch", "train.batch_size",
+    "train.resume_mismatch", "train.batch_size", "train.accumulate_steps",
     "run.dir",
     "data.roots.*", "data.on_error", "data.max_replaced_fraction",
     "model.test_iters", "model.context.weights",
@@ -56,8 +56,10 @@ class ConfigChanges:
 
 
 def global_batch(cfg: Any, world_size: int) -> int:
-    """Clips per optimizer step over every rank: ``train.batch_size`` x processes."""
-    return int(cfg["train"]["batch_size"]) * int(world_size)
+    """Clips per optimizer step over every rank: ``train.batch_size`` x processes x
+    ``train.accumulate_steps``."""
+    train = cfg["train"]
+    return int(train["batch_size"]) * int(world_size) * int(train.get("accumulate_steps", 1))
 
 
 def config_changes(stored: dict, now: DictConfig, stored_world: int, world_size: int) -> ConfigChanges:
@@ -81,7 +83,8 @@ def config_changes(stored: dict, now: DictConfig, stored_world: int, world_size:
         (changes.allowed if allowed else changes.refused).append((key, before, after))
     batch_before, batch_after = global_batch(old, stored_world), global_batch(new, world_size)
     if batch_before != batch_after:
-        changes.refused.append(("global batch (train.batch_size x processes)", batch_before, batch_after))
+        changes.refused.append(("global batch (train.batch_size x processes x train.accumulate_steps)",
+                                batch_before, batch_after))
     return changes
 
 
