@@ -26,6 +26,8 @@ DEFAULT_CONFIG = str(Path(__file__).resolve().parent / "configs" / "train" / "sy
 
 def _options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dry-run", action="store_true", help="print the recipe's data, batch and time; exit")
+    parser.add_argument("--estimate-memory", action="store_true",
+                        help="--dry-run: also estimate a training step's memory per GPU (minutes at the paper's size)")
     parser.add_argument("--status", action="store_true", help="print the run's state and step; exit")
     parser.add_argument("--gpus", type=int, default=int(os.environ.get("WORLD_SIZE", 8)),
                         help="--dry-run: processes the run will use (default: WORLD_SIZE, else 8 as the paper)")
@@ -46,6 +48,10 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         print_plan(plan_recipe(cfg, gpus=args.gpus))
         for line in check_launch(cfg, gpus=args.gpus):  # raises on what the job would die of
             print(line)
+        if args.estimate_memory:
+            from ppmstereo.training.dry_run import estimate_step_memory
+
+            print(estimate_step_memory(cfg, gpus=args.gpus))
         return
     from ppmstereo.training import run_training
 

@@ -2,13 +2,13 @@
 loss and gradients, keeps fewer tensors for backward, and records the memory's trace and
 diagnostics once."""
 
-import pytest
+from pathlib import Path
+
 import torch
 
 from ppmstereo.config import load_config
 from ppmstereo.losses import build_loss
 from ppmstereo.model import build_model
-from pathlib import Path
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "configs" / "train" / "synthetic.yaml")
 

@@ -4,7 +4,7 @@ uninterrupted run's bit for bit; a crash and ``scancel`` are not requeued.
 
 Each job of the chain gets the warning again (Slurm re-arms it), 0-30 s after it starts
 (slurmctld checks time limits every 30 s), so the training is sized to outlast the first warning
-on any machine: about 40 s of steps, from the reference run's measured rate.
+on any machine: about 32 s of steps, from the reference run's measured rate.
 """
 
 import math
@@ -19,7 +19,7 @@ import _slurm
 
 pytestmark = pytest.mark.skipif(_slurm.missing_reason() is not None, reason=str(_slurm.missing_reason()))
 ENDED = ("COMPLETED", "FAILED", "CANCELLED", "TIMEOUT", "NODE_FAIL", "OUT_OF_MEMORY", "PREEMPTED")
-TRAINING_SECONDS = 40  # longer than the 30 s to the first warning
+TRAINING_SECONDS = 32  # longer than the at most 30 s to the first warning, minus the ~8 s start-up
 
 
 @pytest.fixture(scope="module")

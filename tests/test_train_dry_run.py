@@ -84,3 +84,54 @@ def test_dry_run_says_resume_refusal_and_a_missing_validation_split(tmp_path, ca
 
     with pytest.raises(FileNotFoundError, match="no_dr"):
         check_launch(cfg, gpus=8)
+
+
+def test_estimate_memory_only_behind_its_flag(tmp_path, capsys):
+    base = ["data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.num_frames=2",
+            "model.train_iters=1", "train.batch_size=1", f"run.dir={tmp_path}", "--gpus", "1"]
+    train.main(["--dry-run", *base])
+    assert "step memory" not in capsys.readouterr().out
+    train.main(["--dry-run", "--estimate-memory", *base])
+    out = capsys.readouterr().out
+    assert "MiB per GPU, estimated on fake tensors (1 x 2 x 32x64, none, activation checkpointing off" in out
+    assert "run directory" in out and "starts fresh" in out and not (tmp_path / "synthetic_tiny").exists()
+
+
+RECIPES = ["sceneflow", "dr_sceneflow", "dynamicstereo_sceneflow", "dynamicstereo_dr_sceneflow",
+           "ppmstereo_release", "synthetic"]
+
+
+@pytest.fixture(scope="module")
+def fake_roots(tmp_path_factory):
+    """SceneFlow (both passes, train and test) and Dynamic Replica (train, valid, test) trees."""
+    root = tmp_path_factory.mktemp("roots")
+    sf, dr = root / "sf", root / "dr"
+    passes = ("clean", "final")
+    _sf_sequence(sf, "FlyingThings3D", "TRAIN/A/0000", 6, passes=passes)
+    for i in range(40):  # the 40 held-out TEST sequences DynamicStereo validates on
+        _sf_sequence(sf, "FlyingThings3D", f"TEST/A/{i:04d}", 2, passes=passes)
+    _sf_sequence(sf, "Monkaa", "a_rain_of_stones_x2", 5, passes=passes)
+    _sf_sequence(sf, "Driving", "15mm_focallength/scene_forwards/fast", 5, passes=passes)
+    _dr_tree(dr, "train", seqs=(("seq_a", 10),))
+    _dr_tree(dr, "valid", seqs=(("seq_v", 40),))
+    _dr_tree(dr, "test", seqs=(("seq_t", 40),))
+    weights = root / "converted.pt"
+    weights.write_bytes(b"")
+    return [f"data.roots.sceneflow={sf}", f"data.roots.dynamic_replica={dr}", f"run.dir={root / 'runs'}"], weights
+
+
+@pytest.mark.parametrize("recipe", RECIPES)
+def test_every_shipped_recipe_dry_runs_on_a_fake_tree(recipe, fake_roots, capsys):
+    overrides, weights = fake_roots
+    cfg = load_config(str(ROOT / "configs" / "train" / f"{recipe}.yaml"), overrides)
+    args = ["--config", str(ROOT / "configs" / "train" / f"{recipe}.yaml"), "--dry-run", *overrides]
+    if cfg.model.context.kind == "convnext_v2_fpn":  # needs its frozen weights: refused, then given
+        with pytest.raises(UserError, match="model.context.weights"):
+            train.main(args)
+        capsys.readouterr()
+        args.append(f"train.init_weights={weights}")
+    train.main(args)
+    out = capsys.readouterr().out
+    print(f"--- {recipe}\n{out}")
+    assert "global batch" in out and "run directory" in out and "validation     " in out
+    assert cfg.train.device == ("auto" if recipe == "synthetic" else "cuda")

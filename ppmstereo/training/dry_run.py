@@ -55,9 +55,8 @@ def _describe(spec: Any) -> str:
 def seconds_at_paper_pace(cfg: Any) -> float:
     """Projected wall time of ``cfg.train.steps`` steps (see the module docstring)."""
     paper_unit = PAPER_SECONDS / (PAPER_STEPS * PAPER_BATCH * PAPER_FRAMES * PAPER_PIXELS * PAPER_ITERS)
-    height, width = cfg.data.augment.crop_size if cfg.data.augment.enabled else (cfg.data.synthetic.height,
-                                                                              cfg.data.synthetic.width)
-    frames = max(spec.sample_len for spec in cfg.data.train)
+    height, width = _clip_size(cfg)
+    frames = _clip_frames(cfg)
     per_gpu = cfg.train.batch_size * cfg.train.accumulate_steps * frames * height * width * cfg.model.train_iters
     return cfg.train.steps * per_gpu * paper_unit  # data parallel: a step's time is one GPU's share
 
@@ -106,6 +105,35 @@ def check_launch(cfg: Any, gpus: int) -> list[str]:
     return lines + _check_validation(cfg)
 
 
+def estimate_step_memory(cfg: Any, gpus: int) -> str:
+    """``--dry-run --estimate-memory``: one training step's peak memory on one GPU, traced on fake
+    tensors (:func:`~ppmstereo.training.memory_estimate.estimate_training_step`; minutes at the
+    paper's size). A micro-batch of ``train.batch_size`` clips at the crop size and the clip
+    length, in ``train.amp`` (fp16 sized as bf16), with ``train.activation_checkpointing``."""
+    from ppmstereo.training.memory_estimate import estimate_training_step
+
+    height, width = _clip_size(cfg)
+    frames = _clip_frames(cfg)
+    amp = "none" if cfg.train.amp == "none" else "bf16"
+    est = estimate_training_step(cfg, height, width, frames, cfg.train.batch_size, amp, ddp=gpus > 1)
+    checkpointing = "on" if cfg.train.activation_checkpointing else "off"
+    return (f"step memory    {est.total_mib:,.0f} MiB per GPU, estimated on fake tensors ({cfg.train.batch_size} x "
+            f"{frames} x {height}x{width}, {amp}, activation checkpointing {checkpointing}; docs/benchmarks.md)")
+
+
+def _clip_frames(cfg: Any) -> int:
+    """The longest training clip (the synthetic generator's ``num_frames``; ``sample_len`` else)."""
+    return max(cfg.data.synthetic.num_frames if spec.name == "synthetic" else spec.sample_len
+               for spec in cfg.data.train)
+
+
+def _clip_size(cfg: Any) -> tuple[int, int]:
+    """The training crop (or the synthetic frame size without augmentation)."""
+    if cfg.data.augment.enabled:
+        return tuple(cfg.data.augment.crop_size)
+    return cfg.data.synthetic.height, cfg.data.synthetic.width
+
+
 def _check_frozen_parts(cfg: Any) -> None:
     """Build the model on the meta device (no memory, no compute) and ask its frozen parts."""
     import torch
@@ -145,4 +173,4 @@ def print_plan(plan: RecipePlan, echo: Callable[[str], None] = print) -> None:
          f"(180k steps of 8 x 2 clips, 5 x 320x512, N = 10, in 4.5 days on 8 A100s)")
 
 
-__all__ = ["RecipePlan", "check_launch", "plan_recipe", "print_plan", "seconds_at_paper_pace"]
+__all__ = ["RecipePlan", "check_launch", "estimate_step_memory", "plan_recipe", "print_plan", "seconds_at_paper_pace"]

@@ -271,7 +271,7 @@ def train_step(tr: Trainer, batches: Any, memory_stats: bool = False) -> tuple[d
         (for image logging).
     """
     batches = list(batches) if isinstance(batches, (list, tuple)) else [batches]
-    cfg, info = tr.cfg, tr.info
+    info = tr.info
     tr.model.train()
     tr.optimizer.zero_grad(set_to_none=True)
     sums: dict[str, Any] = {}
