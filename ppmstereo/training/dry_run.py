@@ -66,7 +66,9 @@ def plan_recipe(cfg: Any, gpus: int) -> RecipePlan:
     from ppmstereo.data import build_spec_dataset
 
     parts = [(_describe(spec), len(build_spec_dataset(cfg.data, "train", spec))) for spec in cfg.data.train]
-    return RecipePlan(parts=parts, gpus=gpus, global_batch=cfg.train.batch_size * cfg.train.accumulate_steps * gpus,
+    from ppmstereo.training.resume_check import global_batch
+
+    return RecipePlan(parts=parts, gpus=gpus, global_batch=global_batch(cfg, gpus),
                       steps=cfg.train.steps, seconds=seconds_at_paper_pace(cfg), accumulate=cfg.train.accumulate_steps)
 
 
@@ -82,18 +84,16 @@ def check_launch(cfg: Any, gpus: int) -> list[str]:
     Raises:
         UserError (or FileNotFoundError, naming the path) for each of these.
     """
-    from ppmstereo.checkpoint import load_checkpoint
     from ppmstereo.errors import UserError
-    from ppmstereo.training.resume_check import check_resume
+    from ppmstereo.training.resume_check import check_last_checkpoint
 
     run_dir = Path(cfg.run.dir) / cfg.run.name
-    last = run_dir / "checkpoints" / "last.pt"
-    if last.is_file():
-        payload = load_checkpoint(last, mmap=True)
-        changes = check_resume(payload.get("config") or {}, cfg, int(payload.get("world_size", 1)), gpus, run_dir)
-        start = f"resumes checkpoints/last.pt at step {payload['step']}"
+    found = check_last_checkpoint(cfg, run_dir, gpus)  # raises the refusal training would
+    if found is not None:
+        step, changes = found
+        start = f"resumes checkpoints/last.pt at step {step}"
         if changes.allowed or changes.refused:
-            start += f" (changed: {changes.describe('allowed')}{'; ' if changes.refused else ''}{changes.describe('refused')})"
+            start += f" (changed: {changes.describe()})"
     elif cfg.train.init_weights:
         if not Path(cfg.train.init_weights).is_file():
             raise UserError(f"train.init_weights: file not found: {cfg.train.init_weights}")
@@ -148,11 +148,12 @@ def _check_frozen_parts(cfg: Any) -> None:
 
 def _check_validation(cfg: Any) -> list[str]:
     from ppmstereo.data import build_dataset
+    from ppmstereo.training.loop import validation_count
 
     if cfg.train.val_every < 0 or not cfg.data.val:
         return ["validation     none (train.val_every=-1 or no data.val)"]
     sequences = len(build_dataset(cfg.data, "val"))
-    used = sequences if cfg.train.val_max_sequences < 0 else min(sequences, cfg.train.val_max_sequences)
+    used = validation_count(sequences, cfg.train.val_max_sequences)
     every = f"every {cfg.train.val_every} steps and " if cfg.train.val_every > 0 else ""
     names = ", ".join(_describe(spec) for spec in cfg.data.val)
     return [f"validation     {names}: {used} of {sequences} sequences, {every}at the end"]

@@ -51,7 +51,7 @@ from ppmstereo.training.optim import (
     build_optimizer,
     build_scheduler,
 )
-from ppmstereo.training.resume_check import refuse_other_experiment
+from ppmstereo.training.resume_check import global_batch, refuse_other_experiment
 from ppmstereo.training.signals import StopRequest, TrainingStopped
 
 
@@ -452,8 +452,7 @@ def _log_step(
         sums = meter.setdefault("sums", {})
         for key, value in metrics.items():
             sums[key] = sums[key] + value if key in sums else value
-    clips_per_s = (tr.cfg.train.batch_size * tr.cfg.train.accumulate_steps * tr.info.world_size
-                   * meter["steps"] / max(meter["seconds"], 1e-9))
+    clips_per_s = global_batch(tr.cfg, tr.info.world_size) * meter["steps"] / max(meter["seconds"], 1e-9)
     if not _is_log_step(tr, state.step):
         tr.logger.progress(1, {"clips/s": clips_per_s, **tr.last_logged})
         return
@@ -518,6 +517,11 @@ def validation_amp(cfg: DictConfig, device: torch.device) -> str:
     return amp
 
 
+def validation_count(sequences: int, max_sequences: int) -> int:
+    """How many of ``data.val``'s sequences a validation runs (``train.val_max_sequences``, -1 = all)."""
+    return sequences if max_sequences < 0 else min(sequences, max_sequences)
+
+
 def validation_shard(count: int, info: Optional[DistInfo]) -> range:
     """The validation sequences this rank evaluates: every ``world_size``-th from its rank."""
     if info is None or not info.enabled:
@@ -546,7 +550,7 @@ def validate(
     from ppmstereo.evaluation.metrics import aggregate, sequence_metrics
 
     dataset = SeededDataset(build_dataset(cfg.data, "val"), seed=cfg.train.seed)
-    count = len(dataset) if cfg.train.val_max_sequences < 0 else min(len(dataset), cfg.train.val_max_sequences)
+    count = validation_count(len(dataset), cfg.train.val_max_sequences)
     was_training = model.training
     model.eval()
     amp = validation_amp(cfg, device)
@@ -687,7 +691,7 @@ def _run_training(cfg: DictConfig, command: Optional[list[str]]) -> Path:
         tr.stop = stop
         if changes.allowed or changes.refused:
             tr.logger.warning(f"resuming with a changed config (train.resume_mismatch={cfg.train.resume_mismatch}): "
-                              f"{changes.describe('refused')}{'; ' if changes.refused else ''}{changes.describe('allowed')}")
+                              f"{changes.describe()}")
         state = restore_or_init(tr)
         _report(tr, "running", state.step)
         tr.logger.start(state.step)

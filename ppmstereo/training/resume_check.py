@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -50,7 +50,11 @@ class ConfigChanges:
     refused: list[tuple[str, Any, Any]] = field(default_factory=list)  # (key, old, new)
     allowed: list[tuple[str, Any, Any]] = field(default_factory=list)
 
-    def describe(self, which: str) -> str:
+    def describe(self, which: str = "all") -> str:
+        """``key: old -> new, ...`` of the ``refused`` or ``allowed`` changes; ``all``: the
+        refused ones, then the allowed ones after a ``;``."""
+        if which == "all":
+            return "; ".join(part for part in (self.describe("refused"), self.describe("allowed")) if part)
         items = self.refused if which == "refused" else self.allowed
         return ", ".join(f"{key}: {_short(old)} -> {_short(new)}" for key, old, new in items)
 
@@ -101,23 +105,32 @@ def check_resume(stored: dict, now: DictConfig, stored_world: int, world_size: i
     return changes
 
 
-def refuse_other_experiment(cfg: DictConfig, run_dir: Path, info: Any) -> ConfigChanges:
-    """:func:`check_resume` against ``run_dir/checkpoints/last.pt``, if there is one.
-
-    Rank 0 reads the stored config (the file mapped, not read: its weights are not needed) and
-    decides; every rank gets the decision, so all of them refuse together (exit 2) or go on.
-    """
+def check_last_checkpoint(cfg: DictConfig, run_dir: Path, world_size: int) -> Optional[tuple[int, ConfigChanges]]:
+    """:func:`check_resume` against ``run_dir/checkpoints/last.pt``: (its step, the changes), or
+    None when there is nothing to resume. The file is mapped, not read (its weights are not
+    needed); a checkpoint without a stored config is not compared."""
     from ppmstereo.checkpoint import load_checkpoint
+
+    last = run_dir / "checkpoints" / "last.pt"
+    if not last.is_file():
+        return None
+    payload = load_checkpoint(last, mmap=True)
+    if not payload.get("config"):
+        return int(payload["step"]), ConfigChanges()
+    changes = check_resume(payload["config"], cfg, int(payload.get("world_size", 1)), world_size, run_dir)
+    return int(payload["step"]), changes
+
+
+def refuse_other_experiment(cfg: DictConfig, run_dir: Path, info: Any) -> ConfigChanges:
+    """:func:`check_last_checkpoint` on rank 0; every rank gets the decision, so all of them
+    refuse together (exit 2) or go on."""
     from ppmstereo.training.distributed import gather_objects
 
     outcome: Any = ConfigChanges()
-    last = run_dir / "checkpoints" / "last.pt"
-    if info.is_main and last.is_file():
+    if info.is_main:
         try:
-            payload = load_checkpoint(last, mmap=True)
-            if payload.get("config"):
-                outcome = check_resume(payload["config"], cfg, int(payload.get("world_size", 1)),
-                                       info.world_size, run_dir)
+            found = check_last_checkpoint(cfg, run_dir, info.world_size)
+            outcome = found[1] if found is not None else outcome
         except Exception as exc:  # handed to every rank, raised there
             outcome = exc
     outcome = gather_objects(outcome, info)[0]
@@ -141,5 +154,5 @@ def _short(value: Any, limit: int = 120) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-__all__ = ["ConfigChanges", "refuse_other_experiment", "RESUMABLE_CHANGES", "ResumeMismatch", "check_resume",
+__all__ = ["ConfigChanges", "check_last_checkpoint", "refuse_other_experiment", "RESUMABLE_CHANGES", "ResumeMismatch", "check_resume",
            "config_changes", "global_batch"]

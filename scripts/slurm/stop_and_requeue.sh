@@ -80,7 +80,7 @@ ppm_launch() {
     ppm_child=$!
     ppm_rc=""
     while [ -z "$ppm_rc" ]; do
-        if (( ppm_warned && !ppm_forwarded )) || (( ppm_forwarded )); then
+        if (( ppm_warned )); then  # a stop to forward, or forwarded: poll until the step ends
             ppm_forward  # a warning that came before the processes were ready goes now
             if (( ppm_forwarded )) && (( $(date +%s) - ppm_forwarded_at > STOP_GRACE_SECONDS + 60 )); then
                 ppm_log "the training step outlived its grace: killing it"
