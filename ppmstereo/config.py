@@ -285,7 +285,7 @@ class TrainConfig:
     resume_mismatch: str = "refuse"
     log_every: int = 10
     image_every: int = 200
-    max_nonfinite: int = 5  # stop after this many non-finite losses in a row
+    max_nonfinite: int = 5  # stop after this many skipped steps in a row (non-finite loss or gradient norm)
     init_weights: Optional[str] = None  # fine-tune from these weights (not a resume)
     allow_missing_keys: bool = False
     allow_unexpected_keys: bool = False

@@ -127,7 +127,7 @@ def test_nonfinite_loss_is_skipped_and_counted(tmp_path, monkeypatch):
 def test_nonfinite_streak_stops_the_run(tmp_path, monkeypatch):
     _nan_on_steps(monkeypatch, {1, 2, 3, 4})
     cfg = _cfg(tmp_path, "run.name=s", "train.steps=5", "train.max_nonfinite=2")
-    with pytest.raises(TrainingDiverged, match="after 2 non-finite losses in a row"):
+    with pytest.raises(TrainingDiverged, match="after 2 non-finite steps in a row"):
         run_training(cfg)
 
 

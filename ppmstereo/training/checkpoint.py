@@ -16,7 +16,9 @@ Payload keys written by the training loop, besides ``format``/``version``/``conf
     data_position        {"epoch": int, "index": int}: batches already consumed in that epoch
     rng, rng_per_rank    capture_rng_state() output (rank 0's, and every rank's)
     world_size           processes of the run that wrote it
-    nonfinite_streak, nonfinite_total   non-finite-loss counters
+    nonfinite_streak, nonfinite_total   skipped non-finite steps (loss or gradient norm)
+    nonfinite_grad_total                those of them whose loss was finite but gradient was not
+    amp_skipped_total                   steps the fp16 grad scaler skipped (not counted above)
     validated_step                      the last step whose validation finished
 """
 
@@ -67,7 +69,9 @@ class TrainState:
     epoch: int = 0
     index: int = 0
     nonfinite_streak: int = 0
-    nonfinite_total: int = 0
+    nonfinite_total: int = 0  # skipped steps: non-finite loss or gradient norm (train.max_nonfinite)
+    nonfinite_grad_total: int = 0  # of those, a finite loss with a non-finite gradient norm
+    amp_skipped_total: int = 0  # steps the fp16 grad scaler skipped (its own, not counted above)
     validated_step: int = 0  # the last step whose validation finished
     clips_read: int = 0  # by this rank (data.on_error=replace counts against it)
     replaced_total: int = 0  # samples data.on_error=replace swapped on this rank
@@ -94,6 +98,8 @@ def restore_training_state(tr: "Trainer", payload: dict, path: Path) -> TrainSta
         step=int(payload["step"]), epoch=int(position["epoch"]), index=int(position["index"]),
         nonfinite_streak=int(payload.get("nonfinite_streak", 0)),
         nonfinite_total=int(payload.get("nonfinite_total", 0)),
+        nonfinite_grad_total=int(payload.get("nonfinite_grad_total", 0)),
+        amp_skipped_total=int(payload.get("amp_skipped_total", 0)),
         validated_step=int(payload.get("validated_step", payload["step"])),  # older files: assume done
         clips_read=_this_ranks(payload, "clips_read_per_rank", tr.info),
         replaced_total=_this_ranks(payload, "replaced_per_rank", tr.info),
@@ -145,6 +151,8 @@ def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:
             "world_size": tr.info.world_size,
             "nonfinite_streak": state.nonfinite_streak,
             "nonfinite_total": state.nonfinite_total,
+            "nonfinite_grad_total": state.nonfinite_grad_total,
+            "amp_skipped_total": state.amp_skipped_total,
             "validated_step": state.validated_step,
             "clips_read_per_rank": [c for c, _ in counts],
             "replaced_per_rank": [r for _, r in counts],

@@ -56,7 +56,7 @@ from ppmstereo.training.signals import StopRequest, TrainingStopped
 
 
 class TrainingDiverged(UserError):
-    """Too many non-finite losses in a row."""
+    """Too many skipped non-finite steps (loss or gradient norm) in a row."""
 
 
 @dataclass
@@ -251,24 +251,30 @@ def check_frozen_weights(model: nn.Module) -> None:
         raise UserError("; ".join(problems))
 
 
-def train_step(tr: Trainer, batches: Any, memory_stats: bool = False) -> tuple[dict[str, float], bool, Any]:
+def train_step(tr: Trainer, batches: Any, memory_stats: bool = False) -> tuple[dict[str, Any], Optional[str], Any]:
     """One optimizer step over ``train.accumulate_steps`` micro-batches (a list; one batch alone
     is taken as a list of one).
 
     Each micro-batch's loss is scaled by 1/A and back-propagated, the gradients adding up; under
     DDP the all-reduce runs on the last micro-batch only (``no_sync`` on the others), so the step
     sees the gradient that ``world_size * A`` ranks without accumulation would (the loss is a
-    masked mean per micro-batch; DDP averages over ranks). A non-finite loss in any micro-batch
-    skips the whole step on every rank together.
+    masked mean per micro-batch; DDP averages over ranks).
+
+    The step is skipped, on every rank together, when a micro-batch's loss is not finite on any
+    rank (one all-reduce) or when the total gradient norm is not finite. The norm is computed
+    every step (also with ``train.clip_grad=0``) after the all-reduce, so it is the same number
+    on every rank and the ranks agree without a collective. Under fp16 the grad scaler skips a
+    step whose unscaled gradient overflowed and lowers its scale: that is its own skip (``"amp"``),
+    not a non-finite gradient.
 
     Args:
         memory_stats: also record the memory's read-out diagnostics in
             ``out.memory_states`` (logging steps only, last micro-batch; other steps compute none).
 
     Returns:
-        The loss metrics (the micro-batches' mean), whether the step was applied (False: a
-        non-finite loss on some rank, so no rank updated), and the last micro-batch's model output
-        (for image logging).
+        The loss metrics (the micro-batches' mean, plus ``grad_norm`` when the loss was finite),
+        why the step was skipped (None: applied; ``"loss"``, ``"gradient"`` or ``"amp"``), and the
+        last micro-batch's model output (for image logging).
     """
     batches = list(batches) if isinstance(batches, (list, tuple)) else [batches]
     info = tr.info
@@ -286,16 +292,38 @@ def train_step(tr: Trainer, batches: Any, memory_stats: bool = False) -> tuple[d
     metrics = {k: v / len(batches) for k, v in sums.items()} if len(batches) > 1 else sums
     if any_true(not finite, info):
         tr.optimizer.zero_grad(set_to_none=True)
-        return metrics, False, out
+        return metrics, "loss", out
     if tr.scaler is not None:
         tr.scaler.unscale_(tr.optimizer)
-        _clip(tr)
+    norm = gradient_norm(tr.model)
+    if not bool(torch.isfinite(norm)):
+        if tr.scaler is not None:  # unscale_ found the inf: step() skips, update() lowers the scale
+            tr.scaler.step(tr.optimizer)
+            tr.scaler.update()
+            return metrics, "amp", out
+        tr.optimizer.zero_grad(set_to_none=True)
+        return metrics, "gradient", out
+    metrics["grad_norm"] = norm
+    if tr.cfg.train.clip_grad > 0:
+        nn.utils.clip_grads_with_norm_(tr.model.parameters(), tr.cfg.train.clip_grad, norm)
+    if tr.scaler is not None:
         tr.scaler.step(tr.optimizer)
         tr.scaler.update()
     else:
-        _clip(tr)
         tr.optimizer.step()
-    return metrics, True, out
+    return metrics, None, out
+
+
+def gradient_norm(model: nn.Module) -> torch.Tensor:
+    """The total 2-norm of every parameter's gradient (0-dim tensor; 0 if none has one).
+
+    ``clip_grad_norm_`` is exactly this norm followed by ``clip_grads_with_norm_``, so clipping
+    with it changes nothing in the update.
+    """
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    if not grads:
+        return torch.zeros(())
+    return nn.utils.get_total_norm(grads, norm_type=2.0)
 
 
 def _micro_step(tr: Trainer, batch: Any, memory_stats: bool, scale: float) -> tuple[torch.Tensor, dict, Any]:
@@ -329,11 +357,6 @@ def _gradient_sync(model: nn.Module, enabled: bool) -> Any:
     return no_sync()
 
 
-def _clip(tr: Trainer) -> None:
-    if tr.cfg.train.clip_grad > 0:
-        nn.utils.clip_grad_norm_(tr.model.parameters(), tr.cfg.train.clip_grad)
-
-
 def train_one_epoch(tr: Trainer, state: TrainState) -> None:
     """Train from ``state``'s data position to the end of the epoch or ``train.steps``."""
     cfg = tr.cfg.train
@@ -345,14 +368,15 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
         stats_step = _is_log_step(tr, state.step + 1)
         for batch in batches:
             _count_replaced(tr, state, batch)
-        metrics, applied, out = train_step(tr, batches, memory_stats=stats_step)
+        metrics, skipped, out = train_step(tr, batches, memory_stats=stats_step)
+        applied = skipped is None
         batch = batches[-1]
         if applied:  # gradients of this step are still there (all-reduced under DDP)
             count_alpha_signs(tr.bare_model, state.alpha_grad_signs)
         _step_schedule(tr, applied)
         state.step += 1
         state.index += 1
-        _count_nonfinite(tr, state, applied)
+        _count_skipped(tr, state, skipped)
         tock = time.perf_counter()
         _log_step(tr, state, metrics, applied, tock - tick)
         if stats_step:
@@ -417,22 +441,34 @@ def _step_schedule(tr: Trainer, applied: bool) -> None:
         tr.scheduler.step()
 
 
-def _count_nonfinite(tr: Trainer, state: TrainState, applied: bool) -> None:
-    """Count skipped steps; stop after ``train.max_nonfinite`` in a row."""
-    if applied:
+_SKIP_REASONS = {"loss": "non-finite loss", "gradient": "non-finite gradient norm"}
+
+
+def _count_skipped(tr: Trainer, state: TrainState, skipped: Optional[str]) -> None:
+    """Count skipped steps; stop after ``train.max_nonfinite`` non-finite ones in a row.
+
+    A step the fp16 grad scaler skipped (``"amp"``) is counted apart and neither breaks nor
+    extends the streak: the scaler lowers its scale and tries again, as designed.
+    """
+    if skipped == "amp":
+        state.amp_skipped_total += 1
+        return
+    if skipped is None:
         state.nonfinite_streak = 0
         return
     state.nonfinite_streak += 1
     state.nonfinite_total += 1
+    if skipped == "gradient":
+        state.nonfinite_grad_total += 1
     tr.logger.warning(
-        f"step {state.step}: non-finite loss, update skipped "
+        f"step {state.step}: {_SKIP_REASONS[skipped]}, update skipped "
         f"({state.nonfinite_streak} in a row, {state.nonfinite_total} in all)"
     )
     if state.nonfinite_streak >= tr.cfg.train.max_nonfinite:
         raise TrainingDiverged(
-            f"stopped at step {state.step} after {state.nonfinite_streak} non-finite losses in a "
-            f"row (train.max_nonfinite={tr.cfg.train.max_nonfinite}); try a lower train.lr, "
-            "train.amp=none or train.clip_grad"
+            f"stopped at step {state.step} after {state.nonfinite_streak} non-finite steps in a "
+            f"row (train.max_nonfinite={tr.cfg.train.max_nonfinite}; the last: {_SKIP_REASONS[skipped]}); "
+            "try a lower train.lr, train.amp=none or train.clip_grad"
         )
 
 
@@ -463,6 +499,8 @@ def _log_step(
     means = mean_over_ranks(means, tr.info)
     extra = {"lr": meter["lr"], "clips_per_s": clips_per_s,
              "nonfinite_total": float(state.nonfinite_total)}
+    if tr.scaler is not None:
+        extra["amp_skipped_total"] = float(state.amp_skipped_total)
     tr.logger.scalars(state.step, {**means, **extra}, "train")
     text = " ".join(f"{k}={v:.4g}" for k, v in {**means, **extra}.items())
     tr.logger.info(f"step {state.step}/{tr.cfg.train.steps} {text}")
