@@ -247,6 +247,11 @@ class StereoVideoDataset(Dataset):
         """Reseed per-epoch randomness (augmentation draws; DR temporal strides)."""
         self.epoch = int(epoch)
 
+    def missing_ground_truth(self) -> Optional[str]:
+        """Why some clip has no ground truth (naming the file where one is known), or None.
+        :func:`~ppmstereo.data.registry.build_dataset` refuses such a dataset for training."""
+        return None if self.has_gt else f"{self.dataset_name} has no ground truth"
+
     # -- reading ------------------------------------------------------------------------------
     def read_gt(self, clip: Clip, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Disparity ``(H, W)`` float32 and valid ``(H, W)`` bool of frame ``i`` of ``clip``."""
@@ -322,6 +327,9 @@ class RepeatStereo(Dataset):
     def set_epoch(self, epoch: int) -> None:
         self.dataset.set_epoch(epoch)
 
+    def missing_ground_truth(self) -> Optional[str]:
+        return _missing_ground_truth(self.dataset)
+
     def __add__(self, other: Dataset) -> "ConcatStereo":
         return ConcatStereo([self, other])
 
@@ -350,6 +358,9 @@ class ConcatStereo(Dataset):
         start = 0 if part == 0 else self._offsets[part - 1]
         return self.datasets[part][index - start]
 
+    def missing_ground_truth(self) -> Optional[str]:
+        return next((why for why in (_missing_ground_truth(d) for d in self.datasets) if why), None)
+
     def set_epoch(self, epoch: int) -> None:
         for ds in self.datasets:
             if hasattr(ds, "set_epoch"):
@@ -358,6 +369,11 @@ class ConcatStereo(Dataset):
 
     def __add__(self, other: Dataset) -> "ConcatStereo":
         return ConcatStereo([self, other])
+
+
+def _missing_ground_truth(dataset: Dataset) -> Optional[str]:
+    check = getattr(dataset, "missing_ground_truth", None)
+    return check() if callable(check) else None
 
 
 def require_dir(path: Path, layout: str) -> Path:

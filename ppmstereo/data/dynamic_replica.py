@@ -27,20 +27,21 @@ Clips:
   vanishing. With ``windows="tiled"`` every non-overlapping window of ``sample_len`` frames,
   a trailing partial window dropped: how the PPMStereo release tiles the ``valid`` split it
   trains on. Depth is optional there: a sequence
-  without depth files yields samples without ``disparity``/``valid``.
+  without depth files yields samples without ``disparity``/``valid``, unless the dataset is in a
+  config's ``data.train`` list, where ``build_dataset`` refuses it at once, naming the file.
 """
 
 from __future__ import annotations
 
-import warnings
-from collections import defaultdict
+from collections import abc
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 from ppmstereo.data import io
 from ppmstereo.data.base import Augmentor, Clip, StereoVideoDataset, require_dir, require_file
+from ppmstereo.data.dr_index import read_index
 from ppmstereo.data.errors import DatasetFormatError
 
 LAYOUT = __doc__.split("::", 1)[1].split("Disparity (", 1)[0].rstrip()
@@ -53,6 +54,10 @@ from ppmstereo.choices import EVAL_WINDOWS  # noqa: E402,F401  (one table of eve
 class DynamicReplica(StereoVideoDataset):
     """Dynamic Replica stereo videos; see the module docstring for the tree and the clips.
 
+    The split is read through :mod:`ppmstereo.data.dr_index` (flat per-frame arrays, checked
+    and cached once); ``clips`` is a :class:`ClipTable` that builds each :class:`Clip` when it is
+    asked for, so the dataset holds a few arrays whatever the split's size.
+
     Args:
         root: dataset root (``data.roots.dynamic_replica``).
         split: ``train`` | ``valid`` | ``test`` | ``real/<name>``.
@@ -60,6 +65,7 @@ class DynamicReplica(StereoVideoDataset):
         first_n_frames: evaluation length if ``sample_len`` is ``-1``.
         sequences: restrict to these ``sequence_name`` s (empty: all).
         seed: seeds the per-epoch strides and the augmentation.
+        index_cache: read and write the cached index (:mod:`ppmstereo.data.dr_index`).
     """
 
     dataset_name = "dynamic_replica"
@@ -74,6 +80,7 @@ class DynamicReplica(StereoVideoDataset):
         augmentor: Optional[Augmentor] = None,
         seed: int = 0,
         windows: str = "first",
+        index_cache: bool = True,
     ) -> None:
         super().__init__(augmentor=augmentor, seed=seed)
         self.split, self.train = split, split == "train"
@@ -86,69 +93,49 @@ class DynamicReplica(StereoVideoDataset):
             raise ValueError("Dynamic Replica training needs sample_len > 0")
         index_split = "test" if split.startswith("real/") else split
         split_dir = Path(root) / split / index_split if split.startswith("real/") else Path(root) / split
-        split_dir = require_dir(split_dir, LAYOUT)
+        self.split_dir = require_dir(split_dir, LAYOUT)
         index = require_file(split_dir / f"frame_annotations_{index_split}.jgz", LAYOUT)
-        self.split_dir = split_dir
-        grouped: Dict[str, Dict[str, List[Dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
-        for ann in io.load_dr_annotations(index):
-            try:
-                grouped[ann["sequence_name"]][ann["camera_name"]].append(ann)
-            except (KeyError, TypeError):
-                raise DatasetFormatError(f"annotation without sequence_name/camera_name in {index}") from None
-        self.sequences: Dict[str, Dict[str, Any]] = {}
-        for name in sorted(grouped):
-            if sequences and name not in sequences:
-                continue
-            self.sequences[name] = self._read_sequence(name, grouped[name], index)
-        if not self.sequences:
-            raise FileNotFoundError(f"no Dynamic Replica sequences matched {list(sequences) or 'any'} in {index}")
+        self.index = read_index(index, self.split_dir, cache=index_cache)
+        self.selected = self._select(sequences, index)
         self.sample_len, self.first_n_frames = int(sample_len), int(first_n_frames)
-        self._starts: List[tuple[str, int]] = []
-        if self.train:
-            for name, seq in self.sequences.items():
-                n = len(seq["left"])
-                starts = [r for r in range(0, n, CLIP_START_EVERY) if r + self.sample_len < n]
-                if not starts:
-                    raise DatasetFormatError(
-                        f"Dynamic Replica sequence {name!r} has {n} frames, too short for sample_len={self.sample_len}"
-                    )
-                self._starts += [(name, r) for r in starts]
+        self._starts = self._train_starts() if self.train else None
         self._build_clips()
 
-    def _read_sequence(self, name: str, cams: Dict[str, List[Dict[str, Any]]], index: Path) -> Dict[str, Any]:
-        if set(cams) != {"left", "right"}:
-            raise DatasetFormatError(f"sequence {name!r} in {index} has cameras {sorted(cams)}, expected left and right")
-        left = sorted(cams["left"], key=lambda a: a.get("frame_number", 0))
-        right = sorted(cams["right"], key=lambda a: a.get("frame_number", 0))
-        if [a.get("frame_number") for a in left] != [a.get("frame_number") for a in right]:
-            raise DatasetFormatError(
-                f"sequence {name!r} in {index}: {len(left)} left and {len(right)} right frames with different frame_numbers"
-            )
-        for ann in left[:1]:
-            adj = (ann.get("depth") or {}).get("scale_adjustment", 1.0)
-            if adj not in (None, 1.0):
-                warnings.warn(f"sequence {name!r}: depth.scale_adjustment = {adj} is ignored (as in DynamicStereo)")
-        paths: Dict[str, Any] = {"left": [], "right": [], "depth": []}
-        for cam, anns in (("left", left), ("right", right)):
-            for ann in anns:
-                img = self.split_dir / ann["image"]["path"]
-                if not img.is_file():
-                    raise FileNotFoundError(f"Dynamic Replica image listed in {index} not found: {img}\nexpected layout:\n{LAYOUT}")
-                paths[cam].append(img)
-        for ann in left:
-            rel = (ann.get("depth") or {}).get("path")
-            path = None if rel is None else self.split_dir / rel
-            if path is not None and not path.is_file():
-                path = None
-            if path is None and self.train:
-                raise FileNotFoundError(f"Dynamic Replica depth for {name!r} frame {ann.get('frame_number')} missing "
-                                        f"({rel}) under {self.split_dir}; training needs depth")
-            paths["depth"].append(path)
-        have = [p is not None for p in paths["depth"]]
-        if any(have) and not all(have):
-            raise DatasetFormatError(f"sequence {name!r}: depth files exist for only {sum(have)}/{len(have)} frames")
-        return {"left_ann": left, "right_ann": right, "numbers": [a.get("frame_number") for a in left],
-                "has_depth": all(have), **paths}
+    def _select(self, sequences: Sequence[str], index: Path) -> np.ndarray:
+        """Positions (in the index) of the sequences read, raising for any that cannot be."""
+        names = [n.decode() for n in self.index.names]
+        chosen = [s for s, name in enumerate(names) if not sequences or name in sequences]
+        if not chosen:
+            raise FileNotFoundError(f"no Dynamic Replica sequences matched {list(sequences) or 'any'} in {index}")
+        for s in chosen:
+            problem = self.index.problem(s)
+            if problem is not None:
+                raise problem
+            if self.train and self.index.no_depth[s]:
+                raise FileNotFoundError(f"{self.index.no_depth[s].decode()} (under {self.split_dir}); training needs depth")
+        return np.array(chosen, np.int64)
+
+    def _length(self, s: int) -> int:
+        return int(self.index.offsets[s + 1] - self.index.offsets[s])
+
+    def _train_starts(self) -> np.ndarray:
+        """(sequence, first frame) of every training clip: every 3rd frame that fits."""
+        starts = []
+        for s in self.selected:
+            n = self._length(s)
+            refs = [r for r in range(0, n, CLIP_START_EVERY) if r + self.sample_len < n]
+            if not refs:
+                raise DatasetFormatError(f"Dynamic Replica sequence {self.index.names[s].decode()!r} has {n} frames, "
+                                         f"too short for sample_len={self.sample_len}")
+            starts += [(s, r) for r in refs]
+        return np.array(starts, np.int64).reshape(-1, 2)
+
+    def missing_ground_truth(self) -> Optional[str]:
+        """Why a clip of this dataset has no ground truth (the first such file), or None."""
+        for s in self.selected:
+            if self.index.no_depth[s]:
+                return f"{self.index.no_depth[s].decode()} (under {self.split_dir})"
+        return None
 
     def set_epoch(self, epoch: int) -> None:
         """Redraw the training strides (deterministic given ``seed`` and ``epoch``)."""
@@ -156,45 +143,71 @@ class DynamicReplica(StereoVideoDataset):
         self._build_clips()
 
     def _build_clips(self) -> None:
-        self.clips = []
         if self.train:
-            for i, (name, ref) in enumerate(self._starts):
-                n = len(self.sequences[name]["left"])
-                strides = [s for s in range(1, MAX_STRIDE + 1) if ref + s * self.sample_len < n]
+            strides = np.empty(len(self._starts), np.int64)
+            for i, (s, ref) in enumerate(self._starts):
+                n = self._length(s)
+                fits = [k for k in range(1, MAX_STRIDE + 1) if ref + k * self.sample_len < n]
                 if self.sample_len == 1:
-                    strides = [1]
+                    fits = [1]
                 rng = np.random.default_rng([self.seed, self.epoch, i])
-                stride = int(strides[rng.integers(len(strides))])
-                self.clips.append(self._clip(name, list(range(ref, ref + stride * self.sample_len, stride))))
+                strides[i] = fits[rng.integers(len(fits))]
+            lengths = np.full(len(self._starts), self.sample_len, np.int64)
+            self.clips = ClipTable(self, self._starts[:, 0], self._starts[:, 1], strides, lengths)
             return
-        for name, seq in self.sequences.items():
-            n = len(seq["left"])
+        rows = []
+        for s in self.selected:
+            n = self._length(s)
             length = self.sample_len if self.sample_len > 0 else n
             if self.first_n_frames > 0:
                 length = min(length, self.first_n_frames)
             if n < length:
-                raise DatasetFormatError(f"Dynamic Replica sequence {name!r} has {n} frames, fewer than {length}")
+                raise DatasetFormatError(
+                    f"Dynamic Replica sequence {self.index.names[s].decode()!r} has {n} frames, fewer than {length}")
             starts = range(0, n - length + 1, length) if self.windows == "tiled" else [0]
-            self.clips += [self._clip(name, list(range(r, r + length))) for r in starts]
+            rows += [(s, r, 1, length) for r in starts]
+        table = np.array(rows, np.int64).reshape(-1, 4)
+        self.clips = ClipTable(self, table[:, 0], table[:, 1], table[:, 2], table[:, 3])
 
-    def _clip(self, name: str, idx: List[int]) -> Clip:
-        seq = self.sequences[name]
-        scale = io.dr_disparity_scale(seq["left_ann"][idx[0]], seq["right_ann"][idx[0]])
-        size = list(seq["left_ann"][idx[0]]["image"]["size"])
+    def clip(self, s: int, ref: int, stride: int, length: int) -> Clip:
+        """The clip of sequence ``s`` (index position) from frame ``ref``, every ``stride`` frames."""
+        first = int(self.index.offsets[s]) + ref
+        rows = range(first, first + stride * length, stride)
+        depth = [self.index.depth[r] for r in rows]
+        root = self.split_dir
         return Clip(
-            name, [seq["numbers"][i] for i in idx], [seq["left"][i] for i in idx], [seq["right"][i] for i in idx],
-            [seq["depth"][i] for i in idx] if seq["has_depth"] else None,
-            extra={"scale": scale, "size": size},
+            self.index.names[s].decode(), [int(self.index.numbers[r]) for r in rows],
+            [root / self.index.left[r].decode() for r in rows], [root / self.index.right[r].decode() for r in rows],
+            None if self.index.no_depth[s] else [root / d.decode() for d in depth],
+            extra={"scale": float(self.index.scales[first]), "size": [int(v) for v in self.index.sizes[first]]},
         )
 
     def load_arrays(self, index: int):
         arrays, meta = super().load_arrays(index)
-        size = tuple(self.clips[index].extra["size"])
-        if arrays["left"].shape[1:3] != size:
+        clip = self.clips[index]
+        if arrays["left"].shape[1:3] != tuple(clip.extra["size"]):
             raise DatasetFormatError(
-                f"{self.clips[index].left[0]}: decoded size {arrays['left'].shape[1:3]} != image.size {size} in the index"
+                f"{clip.left[0]}: decoded size {arrays['left'].shape[1:3]} != image.size {tuple(clip.extra['size'])} in the index"
             )
         return arrays, meta
 
     def read_gt(self, clip: Clip, i: int) -> tuple[np.ndarray, np.ndarray]:
         return io.dr_depth_to_disparity(io.read_dr_depth(clip.disparity[i]), clip.extra["scale"])
+
+
+class ClipTable(abc.Sequence):
+    """The clips of a :class:`DynamicReplica` as four integer columns (sequence, first frame,
+    stride, length); item ``i`` is built as a :class:`Clip` when it is read."""
+
+    def __init__(self, dataset: DynamicReplica, seq: np.ndarray, ref: np.ndarray, stride: np.ndarray,
+                 length: np.ndarray) -> None:
+        self.dataset, self.columns = dataset, np.stack([seq, ref, stride, length], axis=1).astype(np.int64)
+
+    def __len__(self) -> int:
+        return len(self.columns)
+
+    def __getitem__(self, i: int) -> Clip:  # type: ignore[override]
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"clip {i} out of range [0, {len(self)})")
+        s, ref, stride, length = (int(v) for v in self.columns[i])
+        return self.dataset.clip(s, ref, stride, length)

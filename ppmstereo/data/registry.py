@@ -120,7 +120,8 @@ def build_dataset(data_cfg: Any, split: str) -> Dataset:
         A dataset of contract samples (a :class:`ConcatStereo` over the specs) with ``set_epoch``.
 
     Raises:
-        ValueError: unknown split or dataset name, empty list; FileNotFoundError: missing roots.
+        ValueError: unknown split or dataset name, empty list; FileNotFoundError: missing roots,
+            or a ``train`` dataset with a clip without ground truth (e.g. a missing depth file).
     """
     if split not in BUILD_SPLITS:
         raise ValueError(f"split must be one of {BUILD_SPLITS}, got {split!r}")
@@ -135,6 +136,10 @@ def build_dataset(data_cfg: Any, split: str) -> Dataset:
         if spec.windows != "first" and spec.name != "dynamic_replica":
             raise ValueError(f"data.{split}: windows={spec.windows!r} is a Dynamic Replica option, not {spec.name!r}'s")
         ds = DATASETS[spec.name](spec, data_cfg, augmentor)
+        missing = getattr(ds, "missing_ground_truth", lambda: None)() if split == "train" else None
+        if missing:  # found now, not in the collate of a batch hours into the run
+            raise FileNotFoundError(f"data.train[{len(parts)}] ({spec.name}, split {spec.split!r}): "
+                                    f"training needs ground truth for every clip: {missing}")
         parts.append(ds if spec.repeat == 1 else RepeatStereo(ds, spec.repeat))
     return ConcatStereo(parts)
 

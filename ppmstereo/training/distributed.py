@@ -8,6 +8,7 @@ part-way through an epoch, which is what exact resume needs.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
 import os
@@ -77,6 +78,19 @@ def barrier(info: DistInfo) -> None:
             dist.barrier(device_ids=[info.device.index])
         else:
             dist.barrier()
+
+
+@contextlib.contextmanager
+def main_process_first(info: DistInfo) -> Iterator[None]:
+    """Run the body on rank 0 first and on the other ranks once it is done (or failed), so that
+    work that caches its result (the Dynamic Replica index) is done once, not once per rank."""
+    if info.enabled and not info.is_main:
+        barrier(info)
+    try:
+        yield
+    finally:
+        if info.enabled and info.is_main:
+            barrier(info)
 
 
 def any_true(flag: bool, info: DistInfo) -> bool:

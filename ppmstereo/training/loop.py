@@ -42,6 +42,7 @@ from ppmstereo.training.distributed import (
     cleanup_distributed,
     gather_objects,
     init_distributed,
+    main_process_first,
     mean_over_ranks,
     wrap_ddp,
 )
@@ -159,7 +160,9 @@ def build_train_loader(
     from ppmstereo.data import build_dataset, collate_stereo
     from ppmstereo.data.workers import loader_context, loader_worker_init
 
-    dataset = SeededDataset(build_dataset(cfg.data, "train"), seed=cfg.train.seed, on_error=cfg.data.on_error)
+    with main_process_first(info):  # rank 0 checks the files and caches what it found (dr_index.py)
+        parts = build_dataset(cfg.data, "train")
+    dataset = SeededDataset(parts, seed=cfg.train.seed, on_error=cfg.data.on_error)
     accumulate = cfg.train.accumulate_steps
     if accumulate < 1:
         raise UserError(f"train.accumulate_steps must be >= 1, got {accumulate}")
@@ -587,7 +590,8 @@ def validate(
     from ppmstereo.evaluation.inference import windowed_inference
     from ppmstereo.evaluation.metrics import aggregate, sequence_metrics
 
-    dataset = SeededDataset(build_dataset(cfg.data, "val"), seed=cfg.train.seed)
+    with main_process_first(info if info is not None else DistInfo()):
+        dataset = SeededDataset(build_dataset(cfg.data, "val"), seed=cfg.train.seed)
     count = validation_count(len(dataset), cfg.train.val_max_sequences)
     was_training = model.training
     model.eval()
