@@ -29,6 +29,7 @@ V_INITS = ("default", "identity")
 READOUT_DTYPES = ("auto", "bf16")
 RESUME_MISMATCH = ("refuse", "allow")  # train.resume_mismatch (ppmstereo/training/resume_check.py)
 GAMMA_MODES = ("paper", "official")
+CONF_GAMMA_MODES = ("same", *GAMMA_MODES)  # the confidence term's decay: same = loss.gamma_mode's
 CONF_TARGETS = ("paper", "official")
 POOLINGS = ("mean", "per_frame")
 ERASER_VIEWS = ("right", "both")
@@ -61,6 +62,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "model.memory.v_init": V_INITS,
     "model.memory.readout_dtype": READOUT_DTYPES,
     "loss.gamma_mode": GAMMA_MODES,
+    "loss.conf_gamma_mode": CONF_GAMMA_MODES,
     "loss.conf_target": CONF_TARGETS,
     "loss.pooling": POOLINGS,
     "data.augment.eraser_views": ERASER_VIEWS,

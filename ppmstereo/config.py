@@ -142,6 +142,9 @@ class LossConfig:
 
     gamma: float = 0.9
     gamma_mode: str = "paper"  # paper gamma^(N-n) | official 0.9^(15/(N-1)) normalised decay
+    # the decay of L_conf: same (as gamma_mode: the release) | paper gamma^(N-n) (the paper's
+    # L_conf) | official
+    conf_gamma_mode: str = "same"
     conf_weight: float = 1.0
     conf_target: str = "paper"  # paper exp(-|e|/sigma) detached | official exp(-0.9|e|/7)+0.01
     conf_sigma: float = 5.0
@@ -216,6 +219,9 @@ class AugmentConfig:
     eraser_prob: float = 0.5
     eraser_views: str = "right"  # right (ours) | both (DynamicStereo, the release; ppmstereo.data.augment)
     eraser_fill: str = "image_mean"  # image_mean (ours) | first_left_mean (DynamicStereo, the release)
+    # [lo, hi) px of a rectangle side; null: 50-100 px at a 320-px crop, scaled with the crop's
+    # shorter side (ours); DynamicStereo and the release: [50, 100] whatever the crop
+    eraser_size: Optional[List[int]] = None
     yjitter: bool = True
     seed: int = 0  # per-sample generators are seeded from (seed, epoch, index, repeat)
 

@@ -12,6 +12,10 @@ Released code (``official``): ``w_n = gamma'^(N-n)`` with ``gamma' = gamma^(15/(
 (DynamicStereo's normalised decay; w = 1 when N = 1) and
 ``target = exp(-0.9 |d^n - d_gt| / 7) + 0.01``, not detached (the gradient reaches d^n).
 
+``loss.conf_gamma_mode`` can give L_conf its own decay (the paper presets: the normalised decay
+on L_d, read from the paper's reference to DynamicStereo, and γ^(N−n) on L_conf, as the paper
+writes it).
+
 Two more behaviours of the released training script (docs/training.md, the recipe table):
 ``pooling: per_frame`` divides L by the clip length T (the release divides its pooled loss by
 the number of frames; ``mean``, ours, does not), and ``max_temporal_norm`` (the release: 700)
@@ -27,7 +31,7 @@ from typing import Any, Optional, Sequence
 import torch
 from torch import Tensor, nn
 
-from ppmstereo.choices import GAMMA_MODES, CONF_TARGETS, POOLINGS  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.choices import CONF_GAMMA_MODES, GAMMA_MODES, CONF_TARGETS, POOLINGS  # noqa: E402,F401  (one table of every config choice)
 
 
 def valid_mask(
@@ -63,6 +67,9 @@ class SequenceLoss(nn.Module):
         max_disparity: GT at or above this is invalid (512).
         pooling: ``mean`` or ``per_frame`` (L / T, the release).
         max_temporal_norm: None, or the release's 700 (see the module docstring).
+        conf_gamma_mode: the decay of L_conf's weights: ``same`` (as ``gamma_mode``: the
+            release, one loop for both terms), ``paper`` (γ^(N−n), the paper's L_conf) or
+            ``official``.
     """
 
     def __init__(
@@ -75,6 +82,7 @@ class SequenceLoss(nn.Module):
         max_disparity: float = 512.0,
         pooling: str = "mean",
         max_temporal_norm: Optional[float] = None,
+        conf_gamma_mode: str = "same",
     ) -> None:
         super().__init__()
         if pooling not in POOLINGS:
@@ -83,14 +91,18 @@ class SequenceLoss(nn.Module):
             raise ValueError(f"loss.gamma_mode must be one of {GAMMA_MODES}, got {gamma_mode!r}")
         if conf_target not in CONF_TARGETS:
             raise ValueError(f"loss.conf_target must be one of {CONF_TARGETS}, got {conf_target!r}")
+        if conf_gamma_mode not in CONF_GAMMA_MODES:
+            raise ValueError(f"loss.conf_gamma_mode must be one of {CONF_GAMMA_MODES}, got {conf_gamma_mode!r}")
         self.gamma, self.gamma_mode = gamma, gamma_mode
+        self.conf_gamma_mode = gamma_mode if conf_gamma_mode == "same" else conf_gamma_mode
         self.conf_weight, self.conf_target, self.conf_sigma = conf_weight, conf_target, conf_sigma
         self.max_disparity, self.pooling, self.max_temporal_norm = max_disparity, pooling, max_temporal_norm
 
-    def weights(self, n: int) -> list[float]:
-        """Weight of each of the ``n`` predictions, first to last (the last weighs 1)."""
+    def weights(self, n: int, mode: Optional[str] = None) -> list[float]:
+        """Weight of each of the ``n`` predictions, first to last (the last weighs 1), under decay
+        ``mode`` (default ``gamma_mode``)."""
         gamma = self.gamma
-        if self.gamma_mode == "official":
+        if (mode or self.gamma_mode) == "official":
             gamma = self.gamma ** (15.0 / (n - 1)) if n > 1 else 1.0
         return [gamma ** (n - 1 - i) for i in range(n)]
 
@@ -127,6 +139,7 @@ class SequenceLoss(nn.Module):
         mask = valid_mask(disparity, valid, self.max_disparity, self.max_temporal_norm).to(predictions[0].dtype)
         gt = torch.where(mask.bool(), disparity, torch.zeros_like(disparity))  # no NaN/inf in the graph
         weights = self.weights(len(predictions))
+        conf_weights = self.weights(len(predictions), self.conf_gamma_mode)
         loss_disp = predictions[0].new_zeros(())
         loss_conf = predictions[0].new_zeros(())
         for i, (w, pred) in enumerate(zip(weights, predictions)):
@@ -134,7 +147,7 @@ class SequenceLoss(nn.Module):
             loss_disp = loss_disp + w * _masked_mean(err, mask)
             if confidences:
                 target = self.confidence_target(err)
-                loss_conf = loss_conf + w * _masked_mean((confidences[i] - target).abs(), mask)
+                loss_conf = loss_conf + conf_weights[i] * _masked_mean((confidences[i] - target).abs(), mask)
         loss = loss_disp + self.conf_weight * loss_conf
         if self.pooling == "per_frame":
             loss, loss_disp, loss_conf = (x / disparity.shape[1] for x in (loss, loss_disp, loss_conf))
@@ -159,6 +172,7 @@ def build_loss(cfg: Any) -> SequenceLoss:
     return SequenceLoss(
         gamma=cfg.gamma,
         gamma_mode=cfg.gamma_mode,
+        conf_gamma_mode=cfg.conf_gamma_mode,
         conf_weight=cfg.conf_weight,
         conf_target=cfg.conf_target,
         conf_sigma=cfg.conf_sigma,

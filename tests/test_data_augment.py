@@ -89,11 +89,35 @@ def test_eraser_both_views_fills_with_the_first_left_mean():
     np.testing.assert_allclose(a["left"][0][left0][0], first_mean, atol=1e-3)
 
 
+@pytest.mark.parametrize("crop, size, sides", [((384, 512), None, (60, 120)), ((384, 512), [50, 100], (50, 100)),
+                                              ((320, 512), None, (50, 100))])
+def test_eraser_rectangle_sides(crop, size, sides):
+    """Scaled with the crop by default; DynamicStereo's fixed 50-99 px with eraser_size."""
+
+    class Recording:  # the generator, recording the ranges drawn from
+        def __init__(self):
+            self.rng, self.ranges = np.random.default_rng(0), set()
+
+        def random(self):
+            return self.rng.random()
+
+        def integers(self, lo, hi):
+            self.ranges.add((lo, hi))
+            return self.rng.integers(lo, hi)
+
+    rng = Recording()
+    aug = StereoVideoAugmentor(crop_size=crop, eraser_prob=1.0, eraser_size=size, spatial=False)
+    aug._erase({"left": np.zeros((2, 40, 60, 3), np.float32), "right": np.zeros((2, 40, 60, 3), np.float32)}, rng)
+    assert rng.ranges == {(1, 3), (0, 60), (0, 40), sides}
+
+
 def test_eraser_rejects_unknown_choices():
     with pytest.raises(ValueError, match="eraser_views"):
         StereoVideoAugmentor(eraser_views="left")
     with pytest.raises(ValueError, match="eraser_fill"):
         StereoVideoAugmentor(eraser_fill="zero")
+    with pytest.raises(ValueError, match="eraser_size"):
+        StereoVideoAugmentor(eraser_size=[100, 50])
 
 
 def test_masked_resize_does_not_bleed_invalid():

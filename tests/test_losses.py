@@ -95,3 +95,22 @@ def test_build_loss_and_errors():
         SequenceLoss()([P1, P2], [U1], GT, VALID)
     with pytest.raises(ValueError, match="does not match"):
         SequenceLoss()([P1[..., :1]], [], GT, VALID)
+
+
+def test_the_confidence_term_can_take_its_own_decay():
+    """The paper presets: the normalised decay on L_d, the paper's gamma^(N-n) on L_conf."""
+    mixed = SequenceLoss(gamma=0.9, gamma_mode="official", conf_gamma_mode="paper", conf_target="paper")
+    _, m = mixed([P1, P2], [U1, U2], GT, VALID)
+    g = 0.9 ** 15  # gamma' = 0.9^(15/(N-1)), N = 2
+    e1, e2 = [2.0, 1.0, 0.0], [0.5, 4.0, 1.0]
+    c1 = sum(abs(0.5 - math.exp(-e / 5)) for e in e1) / 3
+    c2 = sum(abs(u - math.exp(-e / 5)) for u, e in zip([1.0, 0.0, 0.2], e2)) / 3
+    assert m["loss_disp"] == pytest.approx(g * sum(e1) / 3 + sum(e2) / 3, rel=1e-5)
+    assert m["loss_conf"] == pytest.approx(0.9 * c1 + c2, rel=1e-5)
+    same = SequenceLoss(gamma=0.9, gamma_mode="official", conf_target="paper")([P1, P2], [U1, U2], GT, VALID)[1]
+    assert same["loss_conf"] == pytest.approx(g * c1 + c2, rel=1e-5)
+    with pytest.raises(ValueError, match="conf_gamma_mode"):
+        SequenceLoss(conf_gamma_mode="linear")
+    recipe = load_config(str(Path(__file__).resolve().parents[1] / "configs/train/sceneflow.yaml"))
+    assert (recipe.loss.gamma_mode, recipe.loss.conf_gamma_mode) == ("official", "paper")
+    assert build_loss(recipe.loss).conf_gamma_mode == "paper"

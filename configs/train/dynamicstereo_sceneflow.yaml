@@ -16,5 +16,6 @@ data:
     saturation: [0.0, 1.4]
 
 train:
+  batch_size: 1                   # per GPU, as DynamicStereo's README command
   steps: 200000
   lr: 3.0e-4

@@ -24,10 +24,14 @@ data:
   augment:
     enabled: true
     crop_size: [320, 512]
-    min_scale: 0.2                # the release's --spatial_scale default is [0.2, 0.4] (DynamicStereo: -0.2)
+    # scale 2^U(-0.2, 0.4): the release's README training command passes --spatial_scale -0.2 0.4,
+    # as DynamicStereo's recipe (which the paper follows) does; its argparse default [0.2, 0.4]
+    # applies only to a command without the flag (data.augment.min_scale=0.2 gives it)
+    min_scale: -0.2
     max_scale: 0.4
     eraser_views: both
     eraser_fill: first_left_mean
+    eraser_size: [50, 100]        # sides of 50-99 px whatever the crop, as the release draws them
 
 model:
   train_iters: 10

@@ -35,9 +35,11 @@ data:
     crop_size: [320, 512]
     eraser_views: both            # DynamicStereo's eraser, which the paper follows
     eraser_fill: first_left_mean
+    eraser_size: [50, 100]        # DynamicStereo's 50-99 px sides, whatever the crop
 
 loss:
-  gamma_mode: official            # DynamicStereo's 0.9^(15/(N-1)), the loss the paper inherits
+  gamma_mode: official            # DynamicStereo's 0.9^(15/(N-1)) on L_d, the loss the paper inherits
+  conf_gamma_mode: paper          # L_conf weighted gamma^(N-n), as the paper writes it (sec. 3.7)
 
 model:
   train_iters: 10

@@ -14,8 +14,10 @@ deterministic.
   follows DynamicStereo's augmentation) or ``right`` (ours, after RAFT-Stereo: erasing the right
   view simulates occlusions and missing matches, while erasing the left erases reference pixels
   whose ground truth is still supervised). ``eraser_fill``: ``first_left_mean`` (the releases:
-  the mean colour of the clip's first left frame) or ``image_mean`` (ours: the erased image's). Rectangle sides are 50-100 px at a 320-px crop
-  height and scale with ``min(crop)``.
+  the mean colour of the clip's first left frame) or ``image_mean`` (ours: the erased image's). Rectangle sides are drawn in
+  ``[lo, hi)`` px: ``eraser_size`` when given (DynamicStereo and the release: ``[50, 100]``
+  whatever the crop), else 50-100 px at a 320-px crop height, scaled with ``min(crop)`` (ours,
+  so that small CPU crops are not erased whole; identical to ``[50, 100]`` at the 320-px crops).
 - **Scale**: ``s = 2^U(min_scale, max_scale)``; with ``stretch_prob`` each axis is further
   multiplied by ``2^U(−max_stretch, max_stretch)``; each axis is clipped so that the resized clip
   is at least ``crop + 8`` px. Images use bilinear ``cv2.resize``; disparity is multiplied by
@@ -52,7 +54,8 @@ class StereoVideoAugmentor:
         brightness, contrast: factor ranges ``1 ± value``; saturation: ``[lo, hi]`` factor range;
         hue: shift range ``±hue`` in turns (0.5/π ≈ 0.159 as in DynamicStereo).
         asymmetric_prob: probability of independent jitter per image.
-        eraser_prob: per-frame probability of erasing right-view rectangles.
+        eraser_prob: per-image probability of erasing rectangles (views: ``eraser_views``).
+        eraser_size: ``[lo, hi)`` px of a rectangle side, or None (scaled with the crop).
         yjitter: per-frame vertical jitter of the right view.
         spatial, photometric: switch the groups off (tests, ablations).
 
@@ -75,6 +78,7 @@ class StereoVideoAugmentor:
         eraser_prob: float = 0.5,
         eraser_views: str = "right",
         eraser_fill: str = "image_mean",
+        eraser_size: Optional[Sequence[int]] = None,
         yjitter: bool = True,
         spatial: bool = True,
         photometric: bool = True,
@@ -94,6 +98,9 @@ class StereoVideoAugmentor:
         if eraser_fill not in ERASER_FILLS:
             raise ValueError(f"data.augment.eraser_fill must be one of {ERASER_FILLS}, got {eraser_fill!r}")
         self.eraser_views, self.eraser_fill = eraser_views, eraser_fill
+        if eraser_size is not None and not (len(eraser_size) == 2 and 1 <= int(eraser_size[0]) < int(eraser_size[1])):
+            raise ValueError(f"data.augment.eraser_size must be [lo, hi) with 1 <= lo < hi, got {list(eraser_size)}")
+        self.eraser_size = None if eraser_size is None else (int(eraser_size[0]), int(eraser_size[1]))
 
     @classmethod
     def from_config(cls, cfg: Any) -> "StereoVideoAugmentor":
@@ -104,6 +111,7 @@ class StereoVideoAugmentor:
             contrast=cfg.contrast, saturation=list(cfg.saturation), hue=cfg.hue,
             asymmetric_prob=cfg.asymmetric_prob, eraser_prob=cfg.eraser_prob, eraser_views=cfg.eraser_views,
             eraser_fill=cfg.eraser_fill, yjitter=cfg.yjitter,
+            eraser_size=None if cfg.eraser_size is None else list(cfg.eraser_size),
         )
 
     def __call__(self, arrays: Arrays, rng: np.random.Generator) -> Arrays:
@@ -166,8 +174,11 @@ class StereoVideoAugmentor:
         """Erase rectangles; frame by frame, left before right (the releases' loop order)."""
         views = ("left", "right") if self.eraser_views == "both" else ("right",)
         _, h, w, _ = out["right"].shape
-        unit = min(self.crop) / 320.0
-        lo, hi = max(1, int(round(50 * unit))), max(2, int(round(100 * unit)))
+        if self.eraser_size is not None:
+            lo, hi = self.eraser_size
+        else:
+            unit = min(self.crop) / 320.0
+            lo, hi = max(1, int(round(50 * unit))), max(2, int(round(100 * unit)))
         for i in range(out["right"].shape[0]):
             for view in views:
                 image = out[view][i]
