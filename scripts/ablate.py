@@ -16,6 +16,9 @@ clip with the evaluation protocol (windowed inference, ``eval.iters``). The mark
 JSON of all rows go to ``<out>/ablation.md`` and ``<out>/ablation.json``; every run keeps its own
 directory.
 
+``--seed S`` with ``--seeds N`` trains seed S alone, as the full run would (``scripts/gpu_probe.py``
+runs the seeds as parallel processes this way and combines them).
+
 ``--seeds N`` (N > 1) trains every config N times, with ``train.seed`` = 0 .. N-1 (model
 initialisation and data order), into ``<out>/<ablation name>_seed<s>``, and reports mean ± std
 (sample standard deviation over the seeds) per config. It also reports the EPE on the frames the
@@ -429,6 +432,9 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--dry-run", action="store_true", help="print each run's memory config and exit")
     p.add_argument("--seeds", type=int, default=1,
                    help="train each config with train.seed = 0..N-1 and report mean ± std (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="with --seeds N: train only this one of the N seeds (named and seeded as in the "
+                        "full run), so that seeds can run as parallel processes and be --combine'd")
     p.add_argument("--data-config", type=Path, default=None,
                    help="a data config merged after the eval preset (an ablation's own data)")
     p.add_argument("--reference", default="buffer_none",
@@ -444,6 +450,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         p.error("--seeds must be >= 1")
     if not args.ablations and not args.combine:
         p.error("give ablation configs, or --combine DIR ...")
+    if args.seed is not None and not 0 <= args.seed < args.seeds:
+        p.error(f"--seed must be one of 0..{args.seeds - 1} (--seeds {args.seeds})")
     if args.reevaluate and not args.combine:
         p.error("--reevaluate goes with --combine DIR ...")
     return args
@@ -513,7 +521,7 @@ def main(argv: Optional[Sequence[str]] = None) -> list[dict[str, Any]]:
     out = args.out.resolve()
     runs = []  # (ablation file, seed, config)
     for a in args.ablations:
-        for seed in range(args.seeds):
+        for seed in range(args.seeds) if args.seed is None else [args.seed]:
             seeded = args.seeds > 1
             cfg = compose_config(
                 a, base=args.base, eval_config=args.eval_config, out_dir=out, steps=args.steps,
@@ -532,6 +540,7 @@ def main(argv: Optional[Sequence[str]] = None) -> list[dict[str, Any]]:
         shape = args.timing_shape or (syn.eval_frames, syn.height, syn.width)
         command = ["python", "scripts/ablate.py", str(ablation), "--steps", str(args.steps)]
         command += ["--seeds", str(args.seeds)] if args.seeds > 1 else []
+        command += ["--seed", str(args.seed)] if args.seed is not None else []
         command += ["--data-config", str(args.data_config)] if args.data_config else []
         command += ["--set", *args.overrides] if args.overrides else []
         row = run_ablation(cfg, shape, command, timed=seed == 0)
