@@ -1,15 +1,15 @@
 """The lean, checked index of one Dynamic Replica split, and its cache.
 
 The split's ``frame_annotations_<split>.jgz`` holds one dict per (sequence, camera, frame) with
-every field of the release's schema (flows, masks, trajectories, meta; ≈4.5 KB of Python objects
-each, ≈1.3 GB for the train split). A clip needs four things per frame: the left and right image
+every field of the release's schema (flows, masks, trajectories, meta): about 5.7 KB of Python
+objects an annotation, 1.6 GB for the train split (docs/benchmarks.md). A clip needs four things per frame: the left and right image
 paths, the depth path and the disparity scale ``S = fx · B`` of the frame's left/right viewpoints
 (``io.dr_disparity_scale``), plus the image size. :func:`read_index` keeps only those, in flat
 numpy arrays (a few objects whatever the split's size, so forked loader workers do not copy them
 page by page as reference counts change), and checks the files once:
 
-- existence is read from one directory listing per image/depth folder (not one ``stat`` a file:
-  ≈2 000 listings instead of ≈435 000 calls for DR train);
+- existence is read from one directory listing per image/depth folder, not one ``stat`` a file
+  (DR train: 1 452 listings instead of 435 600 calls);
 - the result is cached next to the annotation file (``.ppmstereo_index_<split>.npz``, or under
   ``$XDG_CACHE_HOME/ppmstereo`` where the dataset is read-only), keyed by the annotation file's
   path, size and modification time and the split folder's entries, so a requeued
@@ -70,15 +70,6 @@ class DRIndex:
             return None
         kind, _, message = self.problems[s].decode().partition("\t")
         return PROBLEM_KINDS[kind](message)
-
-    def sequence(self, name: str) -> int:
-        found = np.flatnonzero(self.names == name.encode())
-        if len(found) == 0:
-            raise KeyError(name)
-        return int(found[0])
-
-    def frames(self, s: int) -> slice:
-        return slice(int(self.offsets[s]), int(self.offsets[s + 1]))
 
 
 def read_index(index: Path, split_dir: Path, cache: bool = True) -> DRIndex:

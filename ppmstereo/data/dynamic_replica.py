@@ -112,7 +112,7 @@ class DynamicReplica(StereoVideoDataset):
             if problem is not None:
                 raise problem
             if self.train and self.index.no_depth[s]:
-                raise FileNotFoundError(f"{self.index.no_depth[s].decode()} (under {self.split_dir}); training needs depth")
+                raise FileNotFoundError(f"{self.index.no_depth[s].decode()}; training needs depth")
         return np.array(chosen, np.int64)
 
     def _length(self, s: int) -> int:
@@ -134,7 +134,7 @@ class DynamicReplica(StereoVideoDataset):
         """Why a clip of this dataset has no ground truth (the first such file), or None."""
         for s in self.selected:
             if self.index.no_depth[s]:
-                return f"{self.index.no_depth[s].decode()} (under {self.split_dir})"
+                return self.index.no_depth[s].decode()
         return None
 
     def set_epoch(self, epoch: int) -> None:
