@@ -99,12 +99,20 @@ def _values(cfg: Any, key: str) -> Iterator[tuple[str, Any]]:
         yield f"{head}.{sub}", value
 
 
+class ChoiceError(ValueError):
+    """A config value outside its choices; ``key`` is the full key (e.g. ``data.train[0].windows``)."""
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(message)
+        self.key = key
+
+
 def check_choices(cfg: Any) -> None:
-    """Raise ``ValueError`` naming the first key whose value is not one of its allowed names."""
+    """Raise :class:`ChoiceError` naming the first key whose value is not one of its allowed names."""
     for key, allowed in CHOICES.items():
         for name, value in _values(cfg, key):
             if value not in allowed:
-                raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
+                raise ChoiceError(name, f"{name} must be one of {', '.join(allowed)}; got {value!r}")
 
 
-__all__ = ["CHOICES", "check_choices"]
+__all__ = ["CHOICES", "ChoiceError", "check_choices"]

@@ -1,7 +1,7 @@
 """Shared command-line plumbing for ``train.py`` and ``evaluate.py``.
 
-User errors (a missing file, a bad config key, mismatched inputs) end with one line on stderr
-and exit code 2, without a traceback; anything else is a bug and keeps its traceback.
+User errors (a missing file, a bad config key, mismatched inputs) end with their message on
+stderr (first line ``error: ...``) and exit code 2, without a traceback; anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -25,7 +25,10 @@ def parse_config(
     description: str,
     add_options: Optional[Callable[[argparse.ArgumentParser], None]] = None,
 ) -> tuple[DictConfig, list[str]] | tuple[DictConfig, list[str], argparse.Namespace]:
-    """Parse ``[--config FILE] [key=value ...]`` into a resolved config.
+    """Parse ``[--config FILE ...] [key=value ...]`` into a resolved config.
+
+    ``--config`` may be repeated: the files merge in order, a later one overriding an earlier one
+    (a recipe, then an ablation delta). Given at all, it replaces the script's default config.
 
     Args:
         add_options: adds a script's own options to the parser; their values are then returned
@@ -35,11 +38,14 @@ def parse_config(
         The resolved config and the list of overrides (for the run's paper trail).
     """
     parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("--config", default=default_config, help="YAML config (default: %(default)s)")
+    parser.add_argument("--config", action="append", default=None, metavar="FILE",
+                        help="YAML config; repeat to merge several in order, later ones overriding "
+                             f"earlier ones (default: {default_config})")
     parser.add_argument("overrides", nargs="*", help="key=value config overrides")
     if add_options is not None:
         add_options(parser)
     args = parser.parse_args(argv)
+    args.config = args.config or ([default_config] if default_config is not None else [])
     cfg = load_config(args.config, args.overrides)
     return (cfg, list(args.overrides)) if add_options is None else (cfg, list(args.overrides), args)
 
@@ -49,7 +55,8 @@ def run_cli(main: Callable[[], object]) -> None:
     try:
         main()
     except USER_ERRORS as exc:
-        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        # the whole message: a missing dataset's says which tree the loader expected
+        message = str(exc).strip() or type(exc).__name__
         print(f"error: {message}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:

@@ -12,9 +12,10 @@ Modules never see these objects: ``build_*`` functions read them and pass plain 
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, List, Optional, Sequence
+from typing import Any, List, Optional, Sequence, Union
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -316,7 +317,10 @@ class EvalConfig:
     iters: int = 20
     amp: str = "none"
     tepe: str = "signed"  # signed (DynamicStereo) | abs (Stereo Any Video)
-    output_dir: Optional[str] = None  # default: next to the checkpoint or runs/eval
+    # default: <run dir>/eval/<checkpoint stem>/<preset>/ (a checkpoint in checkpoints/: the folder
+    # above), or <run.dir>/eval/<preset>/<method>/ for a baseline; a given path is used as given
+    output_dir: Optional[str] = None
+    overwrite: bool = False  # replace an existing result_eval.json (else the evaluation refuses)
     max_sequences: int = -1
     device: str = "auto"
     sgbm_num_disparities: int = 64
@@ -387,6 +391,12 @@ def _read_yaml(path: Path, seen: tuple[Path, ...]) -> DictConfig:
     return OmegaConf.merge(merged, node)
 
 
+def read_yaml_tree(path: str) -> DictConfig:
+    """A config file with its ``base`` files merged underneath, before the schema: what the
+    files themselves set (e.g. which ``model.*`` keys an evaluation config gives)."""
+    return _read_yaml(Path(path), ())
+
+
 def _renamed_keys(delta: Any, prefix: str = "") -> list[str]:
     """The keys of ``delta`` (nested) that :data:`RENAMED` lists."""
     found = []
@@ -411,11 +421,13 @@ def _merge_checked(schema: DictConfig, delta: Any, source: str) -> DictConfig:
         raise ConfigError(f"{source}: invalid config key or value {key!r}: {first_line}") from None
 
 
-def load_config(path: Optional[str] = None, overrides: Sequence[str] = ()) -> DictConfig:
-    """Build the resolved config: schema defaults <- YAML file (with bases) <- ``overrides``.
+def load_config(path: Union[None, str, Sequence[str]] = None, overrides: Sequence[str] = ()) -> DictConfig:
+    """Build the resolved config: schema defaults <- YAML file(s) (with bases) <- ``overrides``.
 
     Args:
-        path: a YAML file under ``configs/`` (or anywhere); ``None`` uses the defaults alone.
+        path: a YAML file under ``configs/`` (or anywhere), or several merged in order (a later
+            file overrides an earlier one: a recipe, then an ablation delta); ``None`` uses the
+            defaults alone.
         overrides: ``key=value`` strings, e.g. ``("train.steps=10", "model.memory.k=3")``.
 
     Raises:
@@ -423,8 +435,9 @@ def load_config(path: Optional[str] = None, overrides: Sequence[str] = ()) -> Di
             type; the message names the file or key.
     """
     cfg = OmegaConf.structured(Config)
-    if path is not None:
-        cfg = _merge_checked(cfg, _read_yaml(Path(path), ()), str(path))
+    paths = [] if path is None else [path] if isinstance(path, (str, Path)) else list(path)
+    for one in paths:
+        cfg = _merge_checked(cfg, _read_yaml(Path(one), ()), str(one))
     bad = [o for o in overrides if "=" not in o]
     if bad:
         raise ConfigError(f"overrides must look like key=value, got {bad}")
@@ -435,16 +448,20 @@ def load_config(path: Optional[str] = None, overrides: Sequence[str] = ()) -> Di
             raise ConfigError(f"cannot parse overrides {list(overrides)}: {exc}") from None
         cfg = _merge_checked(cfg, delta, "command line")
     OmegaConf.resolve(cfg)
-    _check_choices(cfg, str(path) if path is not None else "defaults")
+    _check_choices(cfg, " + ".join(str(one) for one in paths) or "defaults", overrides)
     OmegaConf.set_readonly(cfg, True)
     return cfg
 
 
-def _check_choices(cfg: DictConfig, source: str) -> None:
+def _check_choices(cfg: DictConfig, files: str, overrides: Sequence[str] = ()) -> None:
+    """The choices check, the error attributed to the command line when an override set the key."""
     try:
         choices.check_choices(cfg)
-    except ValueError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
+    except choices.ChoiceError as exc:
+        given = {o.split("=", 1)[0].strip() for o in overrides}
+        head = re.sub(r"\[\d+\]", "", exc.key).split(".")
+        from_command_line = any(".".join(head[:n]) in given for n in range(1, len(head) + 1)) or exc.key in given
+        raise ConfigError(f"{'command line' if from_command_line else files}: {exc}") from None
 
 
 def migrate(data: dict) -> dict:

@@ -188,7 +188,8 @@ def evaluate_run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     from ppmstereo.evaluation.evaluator import run_evaluation
 
     checkpoint = run_dir / "checkpoints" / "last.pt"
-    overrides = OmegaConf.from_dotlist([f"checkpoint={checkpoint}", f"eval.output_dir={run_dir / 'eval'}"])
+    overrides = OmegaConf.from_dotlist([f"checkpoint={checkpoint}", f"eval.output_dir={run_dir / 'eval'}",
+                                        "eval.overwrite=true"])  # the run's own evaluation, redone
     return run_evaluation(OmegaConf.merge(cfg, overrides))
 
 
@@ -442,14 +443,18 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--combine", nargs="+", type=Path, default=None, metavar="DIR",
                    help="train nothing: one seeded table from the ablation.json of earlier --out dirs "
                         "(e.g. runs split over two processes), written to --out")
+    p.add_argument("--collect", nargs="+", type=Path, default=None, metavar="RUN_DIR",
+                   help="train nothing: one seeded table from run directories of train.py (one per row and "
+                        "seed, named <config>_seed<S>) that evaluate.py scored, written to --out")
+    p.add_argument("--preset", default=None, help="with --collect: the evaluation preset to read (eval.name)")
     p.add_argument("--reevaluate", action="store_true",
                    help="with --combine: evaluate every run's checkpoint again first, with this code's "
                         "evaluator and the config stored in the checkpoint (e.g. after a metric was added)")
     args = p.parse_args(argv)
     if args.seeds < 1:
         p.error("--seeds must be >= 1")
-    if not args.ablations and not args.combine:
-        p.error("give ablation configs, or --combine DIR ...")
+    if not args.ablations and not args.combine and not args.collect:
+        p.error("give ablation configs, or --combine DIR ..., or --collect RUN_DIR ...")
     if args.seed is not None and not 0 <= args.seed < args.seeds:
         p.error(f"--seed must be one of 0..{args.seeds - 1} (--seeds {args.seeds})")
     if args.reevaluate and not args.combine:
@@ -475,6 +480,40 @@ def combine_runs(dirs: Sequence[Path]) -> list[dict[str, Any]]:
                 row["metrics"], row["memory_eval"] = saved["aggregate"], saved.get("memory", {})
             row["metrics"] = with_gap(row["metrics"])
             rows.append(row)
+    return rows
+
+
+def collect_runs(run_dirs: Sequence[Path], preset: Optional[str] = None) -> list[dict[str, Any]]:
+    """Rows from run directories that ``train.py`` trained and ``evaluate.py`` scored (one job
+    per row on a cluster, docs/memory.md): the config name is the run name without its
+    ``_seed<S>`` suffix, the seed and steps come from the checkpoint's config, the metrics from
+    ``<run>/eval/last/<preset>/result_eval.json`` (``preset`` may be left out when there is one)."""
+    import re
+
+    from ppmstereo.checkpoint import stored_config
+
+    rows: list[dict[str, Any]] = []
+    for run in run_dirs:
+        checkpoint = run / "checkpoints" / "last.pt"
+        if not checkpoint.is_file():
+            raise SystemExit(f"--collect: {checkpoint} not found (a run directory of train.py)")
+        payload = require_finished(checkpoint, 0)
+        cfg = stored_config(payload, checkpoint)
+        require_finished(checkpoint, int(cfg.train.steps))
+        results = sorted((run / "eval" / "last").glob(f"{preset or '*'}/result_eval.json"))
+        if len(results) != 1:
+            found = [str(r.parent.name) for r in results] or "none"
+            raise SystemExit(f"--collect: {run}: expected one evaluation under eval/last/"
+                             f"{preset or '<preset>'}/ (evaluate.py checkpoint={checkpoint}), found {found}; "
+                             "--preset NAME picks one")
+        saved = json.loads(results[0].read_text())
+        rows.append({
+            "name": cfg.run.name, "run_dir": str(run), "config": re.sub(r"_seed\d+$", "", cfg.run.name),
+            "memory": OmegaConf.to_container(cfg.model.memory), "metrics": with_gap(saved["aggregate"]),
+            "zero_tepe": saved.get("zero_tepe"), "memory_eval": saved.get("memory", {}),
+            "seed": int(cfg.train.seed), "steps": int(cfg.train.steps),
+            "alpha_grad": alpha_grad_consistency(payload),
+        })
     return rows
 
 
@@ -504,8 +543,8 @@ def write_report(rows: Sequence[dict[str, Any]], out: Path, seeded: bool, refere
 
 def main(argv: Optional[Sequence[str]] = None) -> list[dict[str, Any]]:
     args = parse_args(argv)
-    if args.combine:
-        rows = combine_runs(args.combine)
+    if args.combine or args.collect:
+        rows = combine_runs(args.combine) if args.combine else collect_runs(args.collect, args.preset)
         if args.reevaluate:
             reevaluate_runs(rows)
         steps = sorted({r.get("steps") for r in rows})

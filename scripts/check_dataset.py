@@ -3,8 +3,10 @@
     python scripts/check_dataset.py --config configs/train/dr_sceneflow.yaml
     python scripts/check_dataset.py --config configs/train/dr_sceneflow.yaml --full --shard 0/8
 
-Every dataset of the chosen splits (``--splits``, default train and val) is built as training
-builds it (a missing root or a corrupt index fails there, named), then every file its clips
+Every dataset of the splits the config's command reads is built as that command builds it
+(:func:`splits_read`: ``test`` for an evaluation config, one that sets ``eval.name``, as every
+``configs/eval`` preset does; otherwise ``train``, plus ``val`` unless ``train.val_every=-1``;
+``--splits`` chooses others) (a missing root or a corrupt index fails there, named), then every file its clips
 read is checked. The default, structural mode reads little of each file: PNG signature and final
 IEND chunk, JPEG start and end markers, a PFM header against the file's size, a gzip file read
 through to its CRC; ``--full`` decodes every image and disparity with the loaders' own readers.
@@ -19,7 +21,7 @@ import gzip
 import json
 import sys
 from pathlib import Path
-from typing import Iterable, Iterator, Optional
+from typing import Any, Iterable, Iterator, Optional
 
 from tqdm import tqdm
 
@@ -34,12 +36,22 @@ PNG_END = b"IEND\xaeB`\x82"
 def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", required=True)
-    p.add_argument("--splits", nargs="+", default=["train", "val"], choices=["train", "val", "test"])
+    p.add_argument("--splits", nargs="+", default=None, choices=["train", "val", "test"],
+                   help="the splits to check (default: what the config's command reads: test for a config "
+                        "that sets eval.name, else train, plus val unless train.val_every=-1)")
     p.add_argument("--full", action="store_true", help="decode every file (slow); default: structural checks")
     p.add_argument("--shard", default="0/1", help="i/n: check every n-th file from the i-th")
     p.add_argument("--out", help="also write the bad files as JSON here")
     p.add_argument("overrides", nargs="*", help="config key=value overrides")
     return p.parse_args(argv)
+
+
+def splits_read(cfg: Any) -> list[str]:
+    """The splits the config's command reads: ``test`` for an evaluation config (it sets
+    ``eval.name``), else ``train`` plus ``val`` unless validation is off (``train.val_every=-1``)."""
+    if cfg.eval.name:
+        return ["test"]
+    return ["train"] if cfg.train.val_every < 0 else ["train", "val"]
 
 
 def _leaves(dataset: object) -> Iterator[object]:
@@ -144,6 +156,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         print(f"error: --shard must be i/n with 0 <= i < n, got {args.shard!r}", file=sys.stderr)
         return 2
     cfg = load_config(args.config, args.overrides)
+    args.splits = args.splits or splits_read(cfg)
     bad, files = [], set()
     for split in args.splits:
         for spec in cfg.data[split]:

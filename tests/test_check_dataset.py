@@ -3,6 +3,7 @@
 from pathlib import Path
 
 from _scripts import load_script
+from ppmstereo.config import load_config
 from test_data_loaders import _dr_tree, _sf_tree
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,3 +65,29 @@ def test_structural_and_full_modes_and_shards(tmp_path, capsys):
     assert check.main(["--config", config, "--shard", "3/3"]) == 2
     # the procedural dataset reads no files: nothing to check, all good
     assert check.main(["--config", str(ROOT / "configs" / "train" / "synthetic.yaml")]) == 0
+
+
+def test_the_splits_are_those_the_config_reads(tmp_path, capsys):
+    """An eval preset checks its test split (a truncated final-pass frame is found); a training
+    config checks train and val, val only while validation is on; a complete tree with two of
+    Sintel's scenes passes."""
+    from test_data_loaders import _sintel_tree
+
+    check = load_script("scripts/check_dataset.py", "check_dataset_splits")
+    _sintel_tree(tmp_path / "sintel")
+    args = ["--config", str(ROOT / "configs/eval/sintel_final.yaml"), f"data.roots.sintel={tmp_path / 'sintel'}"]
+    assert check.main(args) == 0
+    assert "files in test;" in capsys.readouterr().out
+    _truncate(tmp_path / "sintel" / "training" / "final_left" / "market_2" / "frame_0002.png")
+    assert check.main(args) == 1 and "final_left/market_2/frame_0002.png" in capsys.readouterr().out
+    assert check.main(["--config", str(ROOT / "configs/eval/sintel_clean.yaml"),
+                       f"data.roots.sintel={tmp_path / 'sintel'}"]) == 0  # the clean pass reads no final frame
+    train = load_config(str(ROOT / "configs/train/synthetic.yaml"))
+    assert check.splits_read(train) == ["train", "val"]
+    assert check.splits_read(load_config(str(ROOT / "configs/train/synthetic.yaml"), ["train.val_every=-1"])) == ["train"]
+    capsys.readouterr()
+    try:
+        check.parse_args(["--help"])
+    except SystemExit:
+        pass
+    assert "test for a config that sets eval.name" in " ".join(capsys.readouterr().out.split())

@@ -198,3 +198,18 @@ def test_bad_inputs_are_one_line_errors(tmp_path, checkpoint, video, capsys):
     (bad / "0001.png").write_bytes(b"not a png")
     good = str(_folder(tmp_path / "good", left[:3]))
     assert "0001.png" in _one_line_error(["--left", good, "--right", str(bad), *ck], capsys)
+
+
+def test_own_frames_need_a_checkpoint(tmp_path):
+    """The newest run is the default for the built-in clip only: a user's frames name their weights."""
+    import cv2
+
+    from ppmstereo.demo.errors import DemoError
+
+    for view in ("l", "r"):
+        (tmp_path / view).mkdir()
+        for i in range(2):
+            cv2.imwrite(str(tmp_path / view / f"{i:04d}.png"), np.zeros((16, 24, 3), np.uint8))
+    with pytest.raises(DemoError, match="--checkpoint PATH is required for your own frames or video"):
+        run(["--left", str(tmp_path / "l"), "--right", str(tmp_path / "r"), "--runs-dir", str(tmp_path),
+             "--no-progress"])

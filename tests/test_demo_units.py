@@ -6,6 +6,7 @@ import re
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from ppmstereo.demo.calibration import Calibration, depth_from_disparity, read_calibration
 from ppmstereo.demo.disparity_files import read_disparity, write_disparity
@@ -213,3 +214,28 @@ def test_missing_checkpoint_says_what_to_do(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(DemoError, match=r"no checkpoint found under runs/\*/checkpoints/last.pt; run train.py first or pass --checkpoint"):
         run(["--no-progress"])
+
+
+def test_max_res_disparity_is_rescaled_to_the_input_width(monkeypatch):
+    """At half the input width the network's 4 px are 8 px of the input: the disparity is resized
+    back and multiplied by W_in / W_proc (the confidence is resized only)."""
+    import ppmstereo.demo.runner as runner
+    from ppmstereo.demo.frames import ArrayReader, StereoSource
+    from ppmstereo.evaluation.inference import ClipPrediction
+
+    seen = []
+
+    def constant(model, left, right, iters, amp, states):
+        seen.append(tuple(left.shape[-2:]))
+        t, _, h, w = left.shape
+        return ClipPrediction(torch.full((t, 1, h, w), 4.0), torch.full((t, 1, h, w), 0.5), None)
+
+    monkeypatch.setattr(runner, "predict_clip", constant)
+    frames = np.zeros((2, 40, 80, 3), np.uint8)
+    source = StereoSource(ArrayReader(frames, "l"), ArrayReader(frames.copy(), "r"), name="clip")
+    out = list(runner.predict_video(torch.nn.Identity(), source, window=2, iters=1, max_res=40))
+    assert set(seen) == {(20, 40)} and len(out) == 2
+    assert all(p.disparity.shape == (40, 80) and np.allclose(p.disparity, 8.0) for p in out)
+    assert np.allclose(out[0].confidence, 0.5)
+    full = list(runner.predict_video(torch.nn.Identity(), source, window=2, iters=1, max_res=None))
+    assert seen[-1] == (40, 80) and np.allclose(full[0].disparity, 4.0)

@@ -103,11 +103,11 @@ def test_train_and_evaluate_configs_compose(page, tokens):
     entry = _entry(tokens[i])
     default = str(ROOT / ENTRY[entry])
     kept = [a for a in args if not PLACEHOLDER.search(a)]
-    if "--config" in args:
-        config = args[args.index("--config") + 1]
+    configs = [args[i + 1] for i, a in enumerate(args) if a == "--config"]  # repeatable, merged in order
+    for config in configs:
         assert (ROOT / config).is_file(), f"{page}: no config {config}"
-        kept = [a for a in kept if a not in ("--config", config)]
-        kept = ["--config", str(ROOT / config), *kept]
+    kept = [a for a in kept if a != "--config" and a not in configs]
+    kept = [item for config in configs for item in ("--config", str(ROOT / config))] + kept
     if entry == "train.py":  # train.py's own options (--dry-run, --gpus, --status)
         import train
 

@@ -163,17 +163,16 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "run train.py first" in err and "empty" in err
 
 
-def test_missing_dataset_root_is_one_line_error(tmp_path, capsys):
+def test_missing_dataset_root_exits_2_with_the_whole_message(tmp_path, capsys):
     script = _load_evaluate_script()
     missing = tmp_path / "no_sintel_here"
-    err = _one_line_exit_2(
-        capsys,
-        lambda: script.main(
-            ["--config", str(ROOT / "configs/eval/sintel_clean.yaml"), "eval.method=sgbm",
-             f"data.roots.sintel={missing}", f"run.dir={tmp_path}"]
-        ),
-    )
-    assert "no_sintel_here" in err
+    with pytest.raises(SystemExit) as info:
+        run_cli(lambda: script.main(["--config", str(ROOT / "configs/eval/sintel_clean.yaml"), "eval.method=sgbm",
+                                     f"data.roots.sintel={missing}", f"run.dir={tmp_path}"]))
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "Traceback" not in err and err.count("error: ") == 1
+    assert "no_sintel_here" in err.split("error: ", 1)[1].splitlines()[0]  # the first line names it
+    assert "expected layout:" in err  # and the tree the loader expected follows
 
 
 def test_subprocess_exit_code_and_no_traceback(tmp_path):
@@ -209,7 +208,7 @@ def test_evaluate_py_end_to_end_tiny(tmp_path, capsys):
          "data.synthetic.num_test=2", "data.synthetic.eval_frames=3",
          "data.synthetic.height=32", "data.synthetic.width=64", "eval.sgbm_num_disparities=16"]
     )
-    eval_dir = ckpt.parent.parent / "eval" / "synthetic"
+    eval_dir = ckpt.parent.parent / "eval" / "last" / "synthetic"  # per checkpoint and preset
     saved = json.loads((eval_dir / "result_eval.json").read_text())
     assert REQUIRED_KEYS <= set(saved)
     assert saved["num_sequences"] == 2 and saved["num_frames"] == 6
@@ -288,3 +287,23 @@ def test_eval_presets_follow_the_protocol(name):
         assert spec.name == "sintel" and list(spec.passes) == [name.split("_")[1]]
     if name == "dynamic_replica_test":
         assert spec.split == "test" and spec.first_n_frames == 150
+
+
+def test_errors_keep_their_help_and_name_their_source(tmp_path, capsys):
+    """A missing dataset: the key, the absolute path and the expected tree; a bad override: the
+    command line, not the YAML file."""
+    evaluate = _load_evaluate_script()
+    with pytest.raises(SystemExit):
+        run_cli(lambda: evaluate.main(["--config", str(ROOT / "configs/eval/sintel_final.yaml"),
+                                       "data.roots.sintel=no_such_dir", f"run.dir={tmp_path}", "eval.method=zero"]))
+    err = capsys.readouterr().err
+    assert "data.roots.sintel=no_such_dir (" in err and str(Path("no_such_dir").resolve()) in err
+    assert "expected layout:" in err and "final_left/<scene>/frame_0001.png" in err
+    with pytest.raises(SystemExit):
+        run_cli(lambda: evaluate.main(["--config", str(ROOT / "configs/eval/sintel_final.yaml"), "eval.tepe=bogus"]))
+    assert "error: command line: eval.tepe must be one of" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("eval:\n  tepe: bogus\n")
+    with pytest.raises(SystemExit):
+        run_cli(lambda: evaluate.main(["--config", str(bad)]))
+    assert f"error: {bad}: eval.tepe must be one of" in capsys.readouterr().err

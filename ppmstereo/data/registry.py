@@ -100,6 +100,14 @@ def _south_kensington(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) 
     )
 
 
+def _root_hint(data_cfg: Any, name: str) -> str:
+    """``data.roots.<name>=<given> (<absolute>)`` for a dataset read from a root, else nothing."""
+    given = getattr(data_cfg.roots, name, None) if "roots" in data_cfg else None
+    if given is None:
+        return ""
+    return f"data.roots.{name}={given} ({Path(str(given)).resolve()}): "
+
+
 def build_augmentor(aug_cfg: Any) -> Optional[Augmentor]:
     """The training augmentation of ``data.augment`` (``None`` when disabled)."""
     if not aug_cfg.enabled:
@@ -135,7 +143,11 @@ def build_dataset(data_cfg: Any, split: str) -> Dataset:
             raise ValueError(f"unknown dataset {spec.name!r} in data.{split}; registered: {sorted(DATASETS)}")
         if spec.windows != "first" and spec.name != "dynamic_replica":
             raise ValueError(f"data.{split}: windows={spec.windows!r} is a Dynamic Replica option, not {spec.name!r}'s")
-        ds = DATASETS[spec.name](spec, data_cfg, augmentor)
+        try:
+            ds = DATASETS[spec.name](spec, data_cfg, augmentor)
+        except FileNotFoundError as exc:  # name the key and the absolute path, keep the expected tree
+            raise FileNotFoundError(f"data.{split}[{len(parts)}] ({spec.name}, split {spec.split!r}): "
+                                    f"{_root_hint(data_cfg, spec.name)}{exc}") from None
         missing = getattr(ds, "missing_ground_truth", lambda: None)() if split == "train" else None
         if missing:  # found now, not in the collate of a batch hours into the run
             raise FileNotFoundError(f"data.train[{len(parts)}] ({spec.name}, split {spec.split!r}): "

@@ -2,8 +2,9 @@
 
 Inputs (one of): ``--left L --right R`` (each a folder of images, one image or a video file),
 ``--sbs VIDEO`` (left view in the left half), ``--south-kensington DIR`` (one sequence
-``DIR/images/{left,right}/``), or nothing: a short built-in synthetic clip. Without
-``--checkpoint`` the newest ``runs/*/checkpoints/last.pt`` is used. See the README section
+``DIR/images/{left,right}/``), or nothing: a short built-in synthetic clip. ``--checkpoint``
+is required for the user's own frames and videos; for the built-in clip it defaults to the newest
+``runs/*/checkpoints/last.pt``. See the README section
 "Run on your own video" for the exports and conventions.
 """
 
@@ -54,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     sel.add_argument("--max-res", type=int, default=None,
                      help="shrink so the longest side is at most this (disparity is rescaled to the input resolution)")
     run = p.add_argument_group("model")
-    run.add_argument("--checkpoint", help="a ppmstereo checkpoint (default: newest runs/*/checkpoints/last.pt)")
+    run.add_argument("--checkpoint", help="a ppmstereo checkpoint; required for your own frames or video "
+                                          "(the built-in synthetic clip: newest runs/*/checkpoints/last.pt)")
     run.add_argument("--runs-dir", default="runs", help="where to look for the newest checkpoint (default runs)")
     run.add_argument("--mode", choices=MODES, default="windowed",
                      help="windowed: the paper's protocol (overlapping windows); streaming: consecutive windows carrying the memory")
@@ -164,6 +166,12 @@ def _prepare(args: argparse.Namespace) -> _Job:
     device = _device(args.device)
     if args.amp == "fp16" and device.type != "cuda":
         raise DemoError("--amp fp16 needs a CUDA device; use --amp bf16 or none on CPU")
+    if source is not None and not args.checkpoint:
+        # the newest run is usually the quick start's tiny synthetic model, which says nothing
+        # about a real rig's frames: the weights for the user's own input are named, not guessed
+        raise DemoError("--checkpoint PATH is required for your own frames or video (the newest run under "
+                        f"{args.runs_dir}/ is the default only for the built-in synthetic clip); e.g. a converted "
+                        "release, docs/released_networks.md")
     ckpt = Path(args.checkpoint) if args.checkpoint else newest_checkpoint(args.runs_dir)
     model, cfg, origin = load_model(ckpt, device)
     _say(f"checkpoint: {ckpt} ({origin.describe()})")

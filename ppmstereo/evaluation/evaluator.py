@@ -81,14 +81,26 @@ def resolve_checkpoint(cfg: DictConfig) -> Path:
     return path
 
 
-def build_predictor(cfg: DictConfig, device: torch.device, checkpoint: Optional[Path]) -> Predictor:
-    """The video predictor for ``cfg.eval.method`` (model weights from ``checkpoint``)."""
+def load_evaluated_model(cfg: DictConfig, device: torch.device, checkpoint: Path,
+                         model_keys: Sequence[str] = ()) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """The checkpoint's model, rebuilt from its stored config, with the given ``model.*`` keys
+    applied (:mod:`ppmstereo.evaluation.model_keys`); returns it and the keys applied."""
+    from ppmstereo.evaluation.model_keys import apply_model_keys
+    from ppmstereo.model_loading import build_model_from_checkpoint
+
+    model, stored = build_model_from_checkpoint(checkpoint, device)
+    return apply_model_keys(model, stored, cfg, model_keys, checkpoint, device)
+
+
+def build_predictor(cfg: DictConfig, device: torch.device, checkpoint: Optional[Path],
+                    model: Optional[torch.nn.Module] = None) -> Predictor:
+    """The video predictor for ``cfg.eval.method`` (model weights from ``checkpoint`` unless the
+    ``model`` is given)."""
     ev = cfg.eval
     method = ev.method
     if method == "model":
-        from ppmstereo.model_loading import build_model_from_checkpoint
-
-        model, _ = build_model_from_checkpoint(checkpoint, device)
+        if model is None:
+            model, _ = load_evaluated_model(cfg, device, checkpoint)
         if ev.inference == "streaming":
             return lambda left, right: streaming_inference(
                 model, left, right, kernel_size=ev.kernel_size, iters=ev.iters, amp=ev.amp
@@ -409,14 +421,16 @@ def _preset_name(cfg: DictConfig) -> str:
 
 
 def default_output_dir(cfg: DictConfig, checkpoint: Optional[Path]) -> Path:
-    """``eval.output_dir``, else ``<run_dir>/eval/<preset>/`` next to the checkpoint (model), else
-    ``<run.dir>/eval/<preset>/<method>/`` (baselines without a checkpoint)."""
+    """``eval.output_dir`` as given, else ``<run_dir>/eval/<checkpoint stem>/<preset>/`` (model;
+    ``run_dir`` is the folder above ``checkpoints/``, or the checkpoint's own folder), so that two
+    checkpoints or presets never share one; else ``<run.dir>/eval/<preset>/<method>/`` (baselines
+    without a checkpoint)."""
     if cfg.eval.output_dir:
         return Path(cfg.eval.output_dir)
     name = _preset_name(cfg)
     if checkpoint is not None:
         run_dir = checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
-        return run_dir / "eval" / name
+        return run_dir / "eval" / checkpoint.stem / name
     return Path(cfg.run.dir) / "eval" / name / cfg.eval.method
 
 
@@ -433,7 +447,7 @@ def _build_test_dataset(cfg: DictConfig) -> Any:
     return dataset
 
 
-def run_evaluation(cfg: DictConfig, dataset: Any = None) -> dict[str, Any]:
+def run_evaluation(cfg: DictConfig, dataset: Any = None, model_keys: Sequence[str] = ()) -> dict[str, Any]:
     """Evaluate ``cfg.eval.method`` on ``build_dataset(cfg.data, "test")`` and write the results.
 
     Args:
@@ -441,26 +455,35 @@ def run_evaluation(cfg: DictConfig, dataset: Any = None) -> dict[str, Any]:
             (default: the newest ``<run.dir>/*/checkpoints/last.pt``).
         dataset: an already built test dataset to reuse (e.g. across baselines); built from
             ``cfg.data`` when ``None``.
+        model_keys: the ``model.*`` keys the user gave (relative to ``model``), applied to the
+            checkpoint's model when it still loads strictly (``evaluation/model_keys.py``).
 
     Returns:
         ``sequences`` (per-sequence ``name``, ``frames``, ``metrics``), ``aggregate``,
         ``zero_tepe`` (aggregate TEPE of the all-zero prediction, ``None`` without frame pairs),
         ``zero_aggregate``, ``num_sequences``, ``num_frames``, ``num_without_gt``,
-        ``output_dir``, ``method``, ``checkpoint``, ``columns``, ``protocol``.
+        ``output_dir``, ``method``, ``checkpoint``, ``columns``, ``protocol``, and
+        ``model_keys`` (``{"model.<key>": {"checkpoint": old, "evaluated": new}}``) when a
+        given key changed the model.
     """
     validate_eval_config(cfg)
     with flush_denormals(cfg.eval.flush_denormal and computes_on_cpu(cfg.eval.device)):  # ppmstereo/runtime.py
-        return _run_evaluation(cfg, dataset)
+        return _run_evaluation(cfg, dataset, model_keys)
 
 
-def _run_evaluation(cfg: DictConfig, dataset: Any) -> dict[str, Any]:
+def _run_evaluation(cfg: DictConfig, dataset: Any, model_keys: Sequence[str]) -> dict[str, Any]:
     ev = cfg.eval
     checkpoint = resolve_checkpoint(cfg) if ev.method == "model" else None
     device = resolve_device(ev.device, option="eval.device")
     out_dir = default_output_dir(cfg, checkpoint)
+    existing = out_dir / "result_eval.json"
+    if existing.exists() and not ev.overwrite:
+        raise UserError(f"{existing} exists (an earlier evaluation): eval.overwrite=true replaces it, "
+                        "eval.output_dir=DIR writes elsewhere")
     if dataset is None:
         dataset = _build_test_dataset(cfg)
-    predictor = build_predictor(cfg, device, checkpoint)
+    model, applied = load_evaluated_model(cfg, device, checkpoint, model_keys) if ev.method == "model" else (None, {})
+    predictor = build_predictor(cfg, device, checkpoint, model=model)
 
     results = evaluate_predictor(
         predictor,
@@ -475,6 +498,8 @@ def _run_evaluation(cfg: DictConfig, dataset: Any) -> dict[str, Any]:
     dropout = any(r.flag_frames.get("dropout") for r in results)
     columns = eval_columns(ev.columns, ev.tepe, dropout)
     summary = summarize(cfg, results, len(dataset), out_dir, checkpoint, columns)
+    if applied:
+        summary["model_keys"] = applied
     report = format_report(summary, results, columns)
     print(report)
     write_results(out_dir, summary, report)
@@ -624,7 +649,7 @@ def _with_updates(cfg: DictConfig, updates: dict[str, Any]) -> DictConfig:
     return new
 
 
-def evaluate_with_baselines(cfg: DictConfig) -> dict[str, Any]:
+def evaluate_with_baselines(cfg: DictConfig, model_keys: Sequence[str] = ()) -> dict[str, Any]:
     """``run_evaluation`` for ``cfg.eval.method`` and, for the model with ``eval.baselines``, also
     SGBM fair and plain on the same data; prints and writes a comparison table.
 
@@ -634,15 +659,17 @@ def evaluate_with_baselines(cfg: DictConfig) -> dict[str, Any]:
     """
     validate_eval_config(cfg)
     if cfg.eval.method != "model" or not cfg.eval.baselines:
-        return {cfg.eval.method: run_evaluation(cfg)}
+        return {cfg.eval.method: run_evaluation(cfg, model_keys=model_keys)}
     checkpoint = resolve_checkpoint(cfg)  # fail before any work if there is none
     cfg = _with_updates(cfg, {"checkpoint": str(checkpoint)})
     dataset = _build_test_dataset(cfg)
-    out = {"model": run_evaluation(cfg, dataset)}
+    out = {"model": run_evaluation(cfg, dataset, model_keys)}
     model_dir = Path(out["model"]["output_dir"])
     for method in BASELINES:
         sub = _with_updates(
-            cfg, {"eval.method": method, "eval.output_dir": str(model_dir / "baselines" / method)}
+            # the model's result was allowed into model_dir: its baselines there follow it
+            cfg, {"eval.method": method, "eval.output_dir": str(model_dir / "baselines" / method),
+                  "eval.overwrite": True}
         )
         out[method] = run_evaluation(sub, dataset)
     columns = eval_columns(cfg.eval.columns, cfg.eval.tepe, "num_dropout_frames" in out["model"])
@@ -678,6 +705,7 @@ __all__ = [
     "METHODS",
     "SequenceResult",
     "build_predictor",
+    "load_evaluated_model",
     "default_output_dir",
     "evaluate_predictor",
     "evaluate_with_baselines",
