@@ -51,13 +51,14 @@ def network_name(model_cfg: Mapping[str, Any]) -> str:
 
 
 def checkpoint_label(path: PathLike) -> str:
-    """A table label for the model in a checkpoint: ``PPMStereo (released weights)`` for a
-    converted release (its ``converted_from`` record), ``DynamicStereo (ours)`` / ``PPMStereo
+    """A table label for the model in a checkpoint: ``PPMStereo (released weights, DR + SF)`` for
+    a converted release (its ``converted_from`` record; the training setting when recorded), ``DynamicStereo (ours)`` / ``PPMStereo
     (ours)`` for a trained one (its stored config; older files have nothing else)."""
     payload = load_checkpoint(path, mmap=True)  # the config and records only: the weights stay on disk
     origin = payload.get("converted_from")
     if isinstance(origin, dict) and origin.get("arch") in NETWORK_NAMES:
-        return f"{NETWORK_NAMES[origin['arch']]} (released weights)"
+        setting = f", {origin['setting']}" if origin.get("setting") else ""
+        return f"{NETWORK_NAMES[origin['arch']]} (released weights{setting})"
     return f"{network_name(payload.get('config', {}).get('model', {}))} (ours)"
 
 

@@ -245,5 +245,7 @@ def test_labels_name_the_network_and_where_its_weights_come_from(tmp_path):
     sd = _Small().state_dict()
     assert checkpoint_label(save_model_checkpoint(tmp_path / "a.pt", sd, ds, converted_from={"arch": "dynamicstereo"})) \
         == "DynamicStereo (released weights)"
+    assert checkpoint_label(save_model_checkpoint(tmp_path / "s.pt", sd, ds, converted_from={
+        "arch": "dynamicstereo", "setting": "DR + SF"})) == "DynamicStereo (released weights, DR + SF)"
     assert checkpoint_label(save_model_checkpoint(tmp_path / "b.pt", sd, ds)) == "DynamicStereo (ours)"
     assert checkpoint_label(save_model_checkpoint(tmp_path / "c.pt", sd, _tiny_cfg())) == "PPMStereo (ours)"

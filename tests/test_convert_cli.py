@@ -183,3 +183,17 @@ def test_subprocess_errors_are_one_line(tmp_path):
         in lines[0]
     )
     assert "(274 in all)]; 1 unexpected [a]" in lines[0]
+
+
+def test_the_training_setting_is_recorded_from_the_release_name_or_given(toy, tmp_path):
+    """One converted file per Table 1 row: the release's file name (or --setting) says which
+    (the label it gives: tests/test_checkpoint.py)."""
+    named = tmp_path / "ppmstereo_dr_sf.pth"
+    named.write_bytes(toy["src"].read_bytes())
+    out = convert_checkpoint("toy", named, tmp_path / "a.pt", archs=toy["archs"])
+    assert load_checkpoint(out)["converted_from"]["setting"] == "DR + SF"
+    given = _script().main(["--arch", "toy", "--src", str(toy["src"]), "--out", str(tmp_path / "b.pt"),
+                            "--setting", "sf"], archs=toy["archs"])
+    assert load_checkpoint(given)["converted_from"]["setting"] == "SF"
+    unknown = convert_checkpoint("toy", toy["src"], tmp_path / "c.pt", archs=toy["archs"])
+    assert load_checkpoint(unknown)["converted_from"]["setting"] is None

@@ -155,6 +155,8 @@ def _numbers(text: str) -> set[str]:
 
 
 def test_no_figure_of_the_old_readme_was_lost():
+    """Every figure of the old README that still holds is still somewhere in the docs (the list
+    drops the superseded ones when a page corrects them)."""
     old = set((ROOT / "tests" / "data" / "readme_numbers.txt").read_text().split())
     now = _numbers("\n".join(_text(p) for p in PAGES))
     missing = sorted(old - now, key=lambda s: float(s))
@@ -175,3 +177,35 @@ def test_the_repository_cites_only_what_ships():
     for path in (ROOT / "README.md", ROOT / "train.py", ROOT / "evaluate.py"):
         found += [f"{path.name}: {line}" for line in _text(path).splitlines() if pattern.search(line)]
     assert not found, "\n".join(found)
+
+
+def test_the_readme_python_example_runs(tmp_path, capsys):
+    """The README's first-screen example, on a tiny model's checkpoint in place of the release's."""
+    import torch
+
+    from ppmstereo.checkpoint import save_model_checkpoint
+    from ppmstereo.config import load_config
+    from ppmstereo.model import build_model
+
+    block = next(b for b in re.findall(r"```python\n(.*?)```", _text(ROOT / "README.md"), flags=re.S)
+                 if "build_model_from_checkpoint" in b)
+    assert len(block.strip().splitlines()) <= 10
+    cfg = load_config(str(ROOT / "configs/model/ppmstereo_tiny.yaml"), ["model.test_iters=2"])
+    path = save_model_checkpoint(tmp_path / "tiny.pt", build_model(cfg.model).state_dict(), cfg)
+    released = re.search(r'build_model_from_checkpoint\("([^"]+)"\)', block).group(1)
+    code = block.replace(released, str(path)).replace("iters=20", "iters=2")
+    exec(compile(code, "README.md", "exec"), {})
+    assert capsys.readouterr().out.strip() == str(torch.Size([8, 1, 64, 128]))
+
+
+def test_external_links_are_well_formed():
+    """No network here: every http(s) link of the pages parses, with a host and no spaces."""
+    from urllib.parse import urlparse
+
+    links = [(p.name, t) for p in [*PAGES, ROOT / "NOTICE"] for t in re.findall(r"https?://[^\s)>`\]]+", _text(p))]
+    assert len(links) > 10
+    for page, url in links:
+        parsed = urlparse(url)
+        assert parsed.scheme in ("http", "https") and "." in parsed.netloc, f"{page}: {url}"
+    pages = {page for page, _ in links}
+    assert {"README.md", "reproduce.md"} <= pages

@@ -15,7 +15,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence, Union
+from typing import Mapping, Optional, Sequence, Union
 
 import torch
 from omegaconf import DictConfig
@@ -63,6 +63,13 @@ def _packaged(name: str, spec: MappingSpec) -> Architecture:
     return Architecture(name, spec, MANIFESTS_DIR / f"{name}.json", PRESETS_DIR / f"{name}.yaml")
 
 
+#: the training setting of each checkpoint the authors publish (Table 1's "training" column)
+RELEASED_FILES = {
+    "ppmstereo_stereo_sf.pth": "SF", "ppmstereo_dr_sf.pth": "DR + SF",
+    "dynamic_stereo_sf.pth": "SF", "dynamic_stereo_dr_sf.pth": "DR + SF",
+}
+SETTINGS = {"sf": "SF", "dr_sf": "DR + SF"}
+
 ARCHS: dict[str, Architecture] = {
     "ppmstereo_official": _packaged("ppmstereo_official", ppmstereo_official.SPEC),
     "dynamicstereo": _packaged("dynamicstereo", dynamicstereo.SPEC),
@@ -76,6 +83,7 @@ def convert_checkpoint(
     *,
     archs: Mapping[str, Architecture] = ARCHS,
     overrides: Sequence[str] = (),
+    setting: Optional[str] = None,
 ) -> Path:
     """Convert the released checkpoint ``src`` of ``arch`` into our checkpoint ``out``.
 
@@ -87,6 +95,8 @@ def convert_checkpoint(
         archs: the known architectures (tests pass their own).
         overrides: ``key=value`` config overrides on top of the preset that do not change the
             weights' shapes (e.g. ``model.test_iters=10``); stored in the checkpoint's config.
+        setting: the training setting, ``sf`` or ``dr_sf`` (Table 1's rows); default: read from
+            the released file's name (:data:`RELEASED_FILES`), else unrecorded.
 
     Returns:
         ``out`` as a :class:`~pathlib.Path`.
@@ -104,7 +114,17 @@ def convert_checkpoint(
     converted = convert_state_dict(released, architecture.spec, model.state_dict())
     load_state_dict_strict(model, converted, f"converted {src} ({arch})")
     record = conversion_record(src, architecture, manifest)
+    record["setting"] = training_setting(src, setting)
     return save_model_checkpoint(out, converted, cfg, converted_from=record)
+
+
+def training_setting(src: Path, setting: Optional[str]) -> Optional[str]:
+    """``SF`` / ``DR + SF``: the given ``setting``, else the one the release's file name says."""
+    if setting is not None:
+        if setting not in SETTINGS:
+            raise ConversionError(f"--setting must be one of {sorted(SETTINGS)}, got {setting!r}")
+        return SETTINGS[setting]
+    return RELEASED_FILES.get(src.name)
 
 
 def get_architecture(arch: str, archs: Mapping[str, Architecture] = ARCHS) -> Architecture:
