@@ -3,8 +3,7 @@
 Training, evaluation, the converter (:mod:`ppmstereo.convert`) and any demo go through this
 module; it sits below all of them and imports no model code. The state-dict helpers it uses live in
 :mod:`ppmstereo.state_dict`; :func:`ppmstereo.model_loading.build_model_from_checkpoint` rebuilds a
-model from a checkpoint (the old name ``ppmstereo.checkpoint.build_model_from_checkpoint`` still
-works, with a deprecation warning).
+model from a checkpoint.
 
 A checkpoint is a dict written with :func:`torch.save`::
 
@@ -286,19 +285,3 @@ __all__ = [
     "strip_wrapper_prefixes",
     "unwrap_model",
 ]
-
-
-def __getattr__(name: str) -> Any:
-    """``build_model_from_checkpoint`` moved to :mod:`ppmstereo.model_loading` (above the model)."""
-    if name == "build_model_from_checkpoint":
-        import warnings
-
-        from ppmstereo.model_loading import build_model_from_checkpoint
-
-        warnings.warn(
-            "ppmstereo.checkpoint.build_model_from_checkpoint moved to ppmstereo.model_loading; "
-            "the old name will be removed", DeprecationWarning, stacklevel=2,
-        )
-        return build_model_from_checkpoint
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-

@@ -13,7 +13,7 @@ from typing import Callable, Optional, Sequence
 from omegaconf import DictConfig
 
 from ppmstereo.config import ConfigError, load_config
-from ppmstereo.errors import UserError  # noqa: F401 - re-exported: older code imports it from here
+from ppmstereo.errors import UserError
 
 
 USER_ERRORS: tuple[type[BaseException], ...] = (UserError, ConfigError, FileNotFoundError)

@@ -12,7 +12,7 @@ from typing import Optional
 
 import torch
 
-from ppmstereo.training.checkpoint import load_checkpoint
+from ppmstereo.checkpoint import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 # 2 gloo ranks of the embedded default at a tiny size (about 3 steps a second on 2 cores)

@@ -8,7 +8,7 @@ from torch import nn
 from ppmstereo.config import load_config
 from ppmstereo.training import run_training
 from ppmstereo.training.alpha_signs import alpha_parameters, count_alpha_signs, sign_consistency
-from ppmstereo.training.checkpoint import load_checkpoint
+from ppmstereo.checkpoint import load_checkpoint
 
 
 class _Memory(nn.Module):

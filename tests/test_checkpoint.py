@@ -129,25 +129,14 @@ def test_unwrap_model():
 # ---- the shared module: old import path, strict loading, self-describing weights ---------------
 
 
-def test_old_import_path_re_exports_the_same_functions():
-    for name in (
-        "save_checkpoint",
-        "load_checkpoint",
-        "load_pretrained",
-        "CheckpointError",
-        "unwrap_model",
-        "compare_state_dict",
-        "stored_config",
-    ):
-        assert getattr(training_ckpt, name) is getattr(ckpt, name), name
-
-
-def test_build_model_from_checkpoint_moved_above_the_model_with_a_warning():
-    with pytest.warns(DeprecationWarning, match="ppmstereo.model_loading"):
-        old = ckpt.build_model_from_checkpoint
-    assert old is build_model_from_checkpoint
+def test_the_old_import_paths_are_gone():
+    """The back-compat re-exports were dropped (docs/changelog.md): one place per name."""
+    for name in ("load_checkpoint", "load_pretrained", "CheckpointError", "stored_config", "unwrap_model"):
+        assert not hasattr(training_ckpt, name), name
+    assert not hasattr(ckpt, "build_model_from_checkpoint")
     with pytest.raises(AttributeError):
         ckpt.no_such_name
+    assert build_model_from_checkpoint.__module__ == "ppmstereo.model_loading"
 
 
 def _one_line(exc_info) -> str:

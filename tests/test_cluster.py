@@ -14,7 +14,8 @@ from ppmstereo.config import load_config
 from ppmstereo.errors import UserError
 from ppmstereo.training import loop
 from ppmstereo.training.distributed import DistInfo, any_true, check_shared_dir
-from ppmstereo.training.loop import validate, validation_shard
+from ppmstereo.training import validation
+from ppmstereo.training.validation import validate, validation_shard
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / "configs" / "train" / "synthetic.yaml")
@@ -82,28 +83,28 @@ def test_two_ranks_validate_different_clips_and_combine_to_one_process(tmp_path)
 
 def test_val_amp_auto_is_bf16_on_cuda_only():
     cfg = load_config(CONFIG, TINY)
-    assert loop.validation_amp(cfg, torch.device("cpu")) == "none"
-    assert loop.validation_amp(cfg, torch.device("cuda")) == "bf16"
-    assert loop.validation_amp(load_config(CONFIG, [*TINY, "train.val_amp=none"]), torch.device("cuda")) == "none"
+    assert validation.validation_amp(cfg, torch.device("cpu")) == "none"
+    assert validation.validation_amp(cfg, torch.device("cuda")) == "bf16"
+    assert validation.validation_amp(load_config(CONFIG, [*TINY, "train.val_amp=none"]), torch.device("cuda")) == "none"
 
 
 def test_killed_during_validation_resumes_and_validates_that_step(tmp_path, monkeypatch):
     overrides = [*TINY, "train.steps=4", "train.val_every=2", "train.save_every=0",
                  f"run.dir={tmp_path}", "run.name=v"]
-    real = loop.validate
+    real = validation.validate
 
     def dies(*args, **kwargs):
         raise RuntimeError("killed during validation")
 
-    monkeypatch.setattr(loop, "validate", dies)
+    monkeypatch.setattr(validation, "validate", dies)
     with pytest.raises(RuntimeError, match="killed during validation"):
         loop.run_training(load_config(CONFIG, overrides))
-    from ppmstereo.training.checkpoint import load_checkpoint
+    from ppmstereo.checkpoint import load_checkpoint
 
     saved = load_checkpoint(tmp_path / "v" / "checkpoints" / "last.pt")
     assert saved["step"] == 2 and saved["validated_step"] == 0  # on disk before the validation
 
-    monkeypatch.setattr(loop, "validate", real)
+    monkeypatch.setattr(validation, "validate", real)
     loop.run_training(load_config(CONFIG, overrides))
     log = (tmp_path / "v" / "train.log").read_text().split("resumed from", 1)[1]
     assert "step 2 was saved but not validated" in log

@@ -10,7 +10,7 @@ from ppmstereo.data import build_dataset
 from ppmstereo.data.errors import CorruptFileError
 from ppmstereo.data.faults import TooManyBadSamples, load_or_replace, replacement_index
 from ppmstereo.training import loop
-from ppmstereo.training.loop import SeededDataset
+from ppmstereo.training.seeded_dataset import SeededDataset
 import numpy as np
 
 from ppmstereo.data import io

@@ -11,7 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from ppmstereo.training.checkpoint import load_checkpoint
+from ppmstereo.checkpoint import load_checkpoint
 from ppmstereo.training.distributed import parameter_digest
 
 REPO = Path(__file__).resolve().parents[1]

@@ -190,7 +190,7 @@ def test_subprocess_exit_code_and_no_traceback(tmp_path):
 
 def _tiny_checkpoint(tmp_path) -> Path:
     from ppmstereo.model import build_model
-    from ppmstereo.training.checkpoint import save_checkpoint
+    from ppmstereo.checkpoint import save_checkpoint
 
     cfg = load_config(str(ROOT / "configs/model/ppmstereo_tiny.yaml"), ["run.name=tiny"])
     torch.manual_seed(0)

@@ -2,9 +2,8 @@
 
 The static graph counts every ``import ppmstereo...`` / ``from ppmstereo... import`` of a module,
 at module level and inside functions alike (an import moved into a function hides a cycle; it does
-not remove it), except under ``if TYPE_CHECKING:`` and in a module-level ``__getattr__``, where a
-moved name is re-exported lazily for old imports (``ppmstereo.checkpoint.build_model_from_checkpoint``):
-that is no dependency of the module's own code. An edge goes to the module named and, for
+not remove it), except under ``if TYPE_CHECKING:`` (annotations only). No module defines a
+module-level ``__getattr__``: there are no lazy re-exports left. An edge goes to the module named and, for
 ``from pkg import name``, to ``pkg.name`` when that is a module. A package's own ``__init__``
 importing its submodules is not a cycle: those edges run from the package to its children.
 """
@@ -29,15 +28,12 @@ MODULES = {_module_name(p): p for p in PKG.rglob("*.py")}
 
 
 def _type_checking_lines(tree: ast.Module) -> set[int]:
-    """Lines under ``if TYPE_CHECKING:`` and of a module-level ``__getattr__`` (lazy re-exports)."""
+    """Lines under ``if TYPE_CHECKING:``."""
     lines = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
             for child in node.body:
                 lines.update(range(child.lineno, (child.end_lineno or child.lineno) + 1))
-    for node in tree.body:
-        if isinstance(node, ast.FunctionDef) and node.name == "__getattr__":
-            lines.update(range(node.lineno, (node.end_lineno or node.lineno) + 1))
     return lines
 
 
@@ -123,3 +119,10 @@ def test_each_subpackage_imports_in_a_fresh_interpreter():
         if proc.returncode:
             failed[name] = err.strip().splitlines()[-1]
     assert not failed, failed
+
+
+def test_no_module_re_exports_lazily():
+    found = [name for name, path in MODULES.items()
+             if any(isinstance(n, ast.FunctionDef) and n.name == "__getattr__" for n in ast.parse(path.read_text()).body)]
+    assert not found, found
+

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from ppmstereo.config import load_config
-from ppmstereo.training.checkpoint import load_checkpoint
+from ppmstereo.checkpoint import load_checkpoint
 import _runs
 
 

@@ -14,7 +14,7 @@ import ppmstereo.losses
 from ppmstereo.config import load_config
 from ppmstereo.training import run_training
 from ppmstereo.model_loading import build_model_from_checkpoint
-from ppmstereo.training.checkpoint import (
+from ppmstereo.checkpoint import (
     CheckpointError,
     load_checkpoint,
     save_checkpoint,

@@ -11,7 +11,7 @@ import torch
 
 import _runs
 from ppmstereo.config import load_config
-from ppmstereo.training.checkpoint import load_checkpoint
+from ppmstereo.checkpoint import load_checkpoint
 from ppmstereo.training.distributed import ResumableShardSampler
 
 CONFIG = str(_runs.REPO / "configs" / "train" / "synthetic.yaml")

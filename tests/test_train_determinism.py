@@ -9,7 +9,7 @@ at 2 threads; this test checks the setting itself, whatever ops the model uses.
 import torch
 
 from ppmstereo.config import load_config
-from ppmstereo.training.loop import configure_determinism, restore_determinism
+from ppmstereo.training.determinism import configure_determinism, restore_determinism
 
 
 def test_cpu_training_uses_deterministic_algorithms_and_restores_them():

@@ -16,7 +16,7 @@ from torch import nn
 import _runs
 from ppmstereo.config import load_config
 from ppmstereo.training import loop
-from ppmstereo.training.checkpoint import load_checkpoint
+from ppmstereo.checkpoint import load_checkpoint
 
 CONFIG = str(_runs.REPO / "configs" / "train" / "synthetic.yaml")
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from ppmstereo.training.checkpoint import load_checkpoint
+from ppmstereo.checkpoint import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS = 8

@@ -17,7 +17,7 @@ from ppmstereo.data.synthetic import SyntheticStereoVideo
 from ppmstereo.evaluation.inference import windowed_inference
 from ppmstereo.evaluation.metrics import aggregate, sequence_metrics
 from ppmstereo.model import build_model
-from ppmstereo.training import loop
+from ppmstereo.training import validation
 from ppmstereo.training.distributed import DistInfo
 
 CONFIG = str(_runs.REPO / "configs" / "train" / "synthetic.yaml")
@@ -61,7 +61,7 @@ def test_validation_is_frame_weighted_in_one_process(monkeypatch):
     monkeypatch.setattr(ppmstereo.data, "build_dataset", _val_set)
     cfg = _cfg()
     weighted, equal = _expected(cfg)
-    _check(loop.validate(_model(cfg), cfg, torch.device("cpu")), weighted, equal)
+    _check(validation.validate(_model(cfg), cfg, torch.device("cpu")), weighted, equal)
 
 
 def _rank(rank: int, init: str, out: str) -> None:
@@ -71,7 +71,7 @@ def _rank(rank: int, init: str, out: str) -> None:
     ppmstereo.data.build_dataset = _val_set
     dist.init_process_group("gloo", init_method=f"file://{init}", rank=rank, world_size=2)
     cfg = _cfg()
-    got = loop.validate(_model(cfg), cfg, torch.device("cpu"), DistInfo(rank=rank, world_size=2))
+    got = validation.validate(_model(cfg), cfg, torch.device("cpu"), DistInfo(rank=rank, world_size=2))
     Path(out, f"{rank}.json").write_text(json.dumps(got))
     dist.destroy_process_group()
 

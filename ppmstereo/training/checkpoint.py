@@ -6,8 +6,7 @@ hard-linked ``step_XXXXXX.pt``, pruned to ``train.keep_last``), :func:`restore_t
 the RNG capture/restore that makes a resumed run bit-identical to an uninterrupted one.
 
 Reading and writing checkpoints lives in :mod:`ppmstereo.checkpoint` (below training,
-evaluation, the converter and the demo); its names are re-exported here so that older imports
-(``from ppmstereo.training.checkpoint import save_checkpoint``) keep working.
+evaluation, the converter and the demo).
 
 Payload keys written by the training loop, besides ``format``/``version``/``config``/``model``::
 
@@ -36,23 +35,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from ppmstereo.checkpoint import (  # noqa: F401  (re-exported: the old import path)
-    FORMAT_TAG,
-    FORMAT_VERSION,
-    CheckpointError,
-    compare_state_dict,
-    extract_state_dict,
-    load_checkpoint,
-    load_pretrained,
-    load_state_dict_strict,
-    save_checkpoint,
-    save_model_checkpoint,
-    stored_config,
-    strip_wrapper_prefixes,
-    unwrap_model,
-)
-
-
+from ppmstereo.checkpoint import load_state_dict_strict, save_checkpoint
 from ppmstereo.training.distributed import barrier, gather_objects
 
 if TYPE_CHECKING:  # the loop's bundle of model, optimizer, schedule, logger (duck-typed here)
@@ -241,28 +224,8 @@ def _to_tuples(value: Any) -> Any:
 
 __all__ = [
     "TrainState",
+    "capture_rng_state",
+    "restore_rng_state",
     "restore_training_state",
     "save_training_checkpoint",
-    "FORMAT_TAG",
-    "FORMAT_VERSION",
-    "CheckpointError",
-    "capture_rng_state",
-    "compare_state_dict",
-    "extract_state_dict",
-    "load_checkpoint",
-    "load_pretrained",
-    "load_state_dict_strict",
-    "restore_rng_state",
-    "save_checkpoint",
-    "save_model_checkpoint",
-    "stored_config",
-    "strip_wrapper_prefixes",
-    "unwrap_model",
 ]
-
-
-def __getattr__(name: str) -> Any:
-    """Names that moved (``build_model_from_checkpoint``): as :mod:`ppmstereo.checkpoint` serves them."""
-    import ppmstereo.checkpoint as _checkpoint
-
-    return getattr(_checkpoint, name)

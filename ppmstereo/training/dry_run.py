@@ -148,7 +148,7 @@ def _check_frozen_parts(cfg: Any) -> None:
 
 def _check_validation(cfg: Any) -> list[str]:
     from ppmstereo.data import build_dataset
-    from ppmstereo.training.loop import validation_count
+    from ppmstereo.training.validation import validation_count
 
     if cfg.train.val_every < 0 or not cfg.data.val:
         return ["validation     none (train.val_every=-1 or no data.val)"]

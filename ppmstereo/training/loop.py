@@ -1,4 +1,8 @@
-"""The training loop: build, train_step, train_one_epoch, validate, run_training.
+"""The training loop: build, train_step, train_one_epoch, run_training.
+
+Beside it in ``training/``: validation (``validation.py``), what a step logs (``step_log.py``),
+seeds and deterministic kernels (``determinism.py``), the seeded dataset wrapper
+(``seeded_dataset.py``), checkpoints, the stop signals and the resume check.
 
 Exact resume: the data order is a function of ``(seed, epoch)`` only
 (:class:`~ppmstereo.training.distributed.ResumableShardSampler`), every sample's random
@@ -12,21 +16,19 @@ weights, bit for bit, as an uninterrupted one, at any thread count.
 from __future__ import annotations
 
 import contextlib
-import random
 import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Optional, Sequence
 
-import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader
 
 from ppmstereo.checkpoint import load_checkpoint, load_pretrained, unwrap_model
-from ppmstereo.data.faults import ON_ERROR, TooManyBadSamples, load_or_replace
+from ppmstereo.data.faults import TooManyBadSamples
 from ppmstereo.errors import UserError
 from ppmstereo.run_status import read_status, write_status
 from ppmstereo.runtime import autocast, computes_on_cpu, flush_denormals, set_tf32
@@ -40,20 +42,22 @@ from ppmstereo.training.distributed import (
     check_replicas_in_sync,
     check_shared_dir,
     cleanup_distributed,
-    gather_objects,
     init_distributed,
     main_process_first,
-    mean_over_ranks,
     wrap_ddp,
 )
-from ppmstereo.training.logging import RunLogger, visual_summary
+from ppmstereo.training.logging import RunLogger
 from ppmstereo.training.optim import (
     build_grad_scaler,
     build_optimizer,
     build_scheduler,
 )
-from ppmstereo.training.resume_check import global_batch, refuse_other_experiment
+from ppmstereo.training.resume_check import refuse_other_experiment
+from ppmstereo.training.determinism import configure_determinism, restore_determinism, seed_everything
+from ppmstereo.training.seeded_dataset import SeededDataset
 from ppmstereo.training.signals import StopRequest, TrainingStopped
+from ppmstereo.training.step_log import is_log_step, log_images, log_memory, log_step, stats_states
+from ppmstereo.training.validation import run_validation, validation_due
 
 
 class TrainingDiverged(UserError):
@@ -87,49 +91,6 @@ class Trainer:
     @property
     def checkpoint_dir(self) -> Path:
         return self.run_dir / "checkpoints"
-
-
-class SeededDataset(Dataset):
-    """Seed the RNGs from ``(seed, epoch, index)`` around every ``__getitem__`` of ``inner``.
-
-    Random augmentation then depends on the sample alone, not on which worker loads it or on
-    whether the run was resumed; the caller's RNG states are restored afterwards.
-    """
-
-    def __init__(self, inner: Dataset, seed: int, on_error: str = "raise") -> None:
-        if on_error not in ON_ERROR:
-            raise UserError(f"data.on_error must be one of {ON_ERROR}, got {on_error!r}")
-        self.inner, self.seed, self.epoch, self.on_error = inner, seed, 0, on_error
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
-        if hasattr(self.inner, "set_epoch"):
-            self.inner.set_epoch(epoch)
-
-    def __len__(self) -> int:
-        return len(self.inner)
-
-    def __getitem__(self, index: int) -> Any:
-        saved = (random.getstate(), np.random.get_state(), torch.get_rng_state())
-        sample_seed = int(np.random.SeedSequence([self.seed, self.epoch, index]).generate_state(1)[0])
-        random.seed(sample_seed)
-        np.random.seed(sample_seed)
-        torch.random.default_generator.manual_seed(sample_seed)  # CPU only: leave CUDA's alone
-        try:
-            # a replacement is read under this index's seeds: a resumed run replaces it the same way
-            return load_or_replace(self.inner.__getitem__, index, len(self.inner), self.seed, self.epoch,
-                                   self.on_error)
-        finally:
-            random.setstate(saved[0])
-            np.random.set_state(saved[1])
-            torch.set_rng_state(saved[2])
-
-
-def seed_everything(seed: int) -> None:
-    """Seed Python, NumPy and torch (all devices). Called once, from :func:`run_training`."""
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
 
 
 def prepare_run_dir(cfg: DictConfig, command: Optional[Sequence[str]], info: DistInfo) -> Path:
@@ -368,7 +329,7 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
     tick = time.perf_counter()
     for batches in _steps(tr.loader, cfg.accumulate_steps):
         tr.meter["lr"] = tr.optimizer.param_groups[0]["lr"]  # the lr this step used
-        stats_step = _is_log_step(tr, state.step + 1)
+        stats_step = is_log_step(tr, state.step + 1)
         for batch in batches:
             _count_replaced(tr, state, batch)
         metrics, skipped, out = train_step(tr, batches, memory_stats=stats_step)
@@ -381,11 +342,11 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
         state.index += 1
         _count_skipped(tr, state, skipped)
         tock = time.perf_counter()
-        _log_step(tr, state, metrics, applied, tock - tick)
+        log_step(tr, state, metrics, applied, tock - tick)
         if stats_step:
-            _log_memory(tr, state.step, out)
+            log_memory(tr, state.step, out)
         if cfg.image_every > 0 and state.step % cfg.image_every == 0:
-            _log_images(tr, state.step, batch, out)
+            log_images(tr, state.step, batch, out)
         validate_now = validation_due(tr.cfg, state.step) and state.step < cfg.steps
         saved = validate_now or (cfg.save_every > 0 and state.step % cfg.save_every == 0)
         if saved:  # on disk before validation, so a crash there loses no training
@@ -475,155 +436,6 @@ def _count_skipped(tr: Trainer, state: TrainState, skipped: Optional[str]) -> No
         )
 
 
-def _log_step(
-    tr: Trainer, state: TrainState, metrics: dict, applied: bool, seconds: float
-) -> None:
-    """Accumulate metrics; every ``log_every`` steps write averages, lr and throughput.
-
-    The metrics stay tensors on the training device between logging steps (summed there), so a
-    GPU step does not wait for the host; they are read once per logging step.
-    """
-    meter = tr.meter
-    meter["seconds"] = meter.get("seconds", 0.0) + seconds
-    meter["steps"] = meter.get("steps", 0) + 1
-    if applied:
-        meter["n"] = meter.get("n", 0) + 1
-        sums = meter.setdefault("sums", {})
-        for key, value in metrics.items():
-            sums[key] = sums[key] + value if key in sums else value
-    clips_per_s = global_batch(tr.cfg, tr.info.world_size) * meter["steps"] / max(meter["seconds"], 1e-9)
-    if not _is_log_step(tr, state.step):
-        tr.logger.progress(1, {"clips/s": clips_per_s, **tr.last_logged})
-        return
-    sums = meter.get("sums", {})
-    means = {k: float(v) / max(meter.get("n", 0), 1) for k, v in sorted(sums.items())}
-    tr.last_logged = {"loss": means["loss"]} if "loss" in means else {}
-    tr.logger.progress(1, {"clips/s": clips_per_s, **tr.last_logged})
-    means = mean_over_ranks(means, tr.info)
-    extra = {"lr": meter["lr"], "clips_per_s": clips_per_s,
-             "nonfinite_total": float(state.nonfinite_total)}
-    if tr.scaler is not None:
-        extra["amp_skipped_total"] = float(state.amp_skipped_total)
-    tr.logger.scalars(state.step, {**means, **extra}, "train")
-    text = " ".join(f"{k}={v:.4g}" for k, v in {**means, **extra}.items())
-    tr.logger.info(f"step {state.step}/{tr.cfg.train.steps} {text}")
-    tr.meter = {}
-
-
-def _is_log_step(tr: Trainer, step: int) -> bool:
-    """Whether ``step`` (1-based) writes the log: every ``train.log_every`` steps and the last."""
-    return step % max(tr.cfg.train.log_every, 1) == 0 or step == tr.cfg.train.steps
-
-
-def stats_states(model: nn.Module, batch: int, frames: int, device: torch.device) -> Optional[list]:
-    """Fresh per-scale memory states that record the read-out diagnostics, or None (a model
-    without memories)."""
-    bare = unwrap_model(model)
-    if not hasattr(bare, "init_memory_states"):
-        return None
-    return bare.init_memory_states(batch, frames, device, stats=True)
-
-
-def _log_memory(tr: Trainer, step: int, out: Any) -> None:
-    """Per scale: alpha, attention entropy, read-out share, picks (``memory/<scale>/...``)."""
-    from ppmstereo.memory.stats import flat_scalars, summarize_states
-    from ppmstereo.model import SCALE_NAMES
-
-    summary = summarize_states(getattr(out, "memory_states", None) or [], SCALE_NAMES)
-    if not summary:
-        return
-    scalars = flat_scalars(summary, "memory")
-    if tr.info.is_main:
-        tr.logger.scalars(step, {k.split("/", 1)[1]: v for k, v in scalars.items()}, "memory")
-        text = " ".join(
-            f"{name}: a={v['alpha']:.4g} H={v['entropy']:.4f} share={v['share']:.3g}" for name, v in summary.items()
-        )
-        tr.logger.info(f"step {step} memory {text}")
-
-
-def _log_images(tr: Trainer, step: int, batch: Any, out: Any) -> None:
-    """Left, GT, prediction and confidence of the first clip's first frame."""
-    if not tr.info.is_main:
-        return
-    conf = out.confidences[-1][0, 0] if getattr(out, "confidences", None) else None
-    images = visual_summary(batch.left[0, 0], batch.disparity[0, 0], out.disparity[0, 0], conf)
-    tr.logger.images(step, images, "train")
-
-
-def validation_amp(cfg: DictConfig, device: torch.device) -> str:
-    """``train.val_amp``: ``auto`` is bf16 on CUDA and fp32 elsewhere."""
-    amp = cfg.train.val_amp
-    if amp == "auto":
-        return "bf16" if device.type == "cuda" else "none"
-    return amp
-
-
-def validation_count(sequences: int, max_sequences: int) -> int:
-    """How many of ``data.val``'s sequences a validation runs (``train.val_max_sequences``, -1 = all)."""
-    return sequences if max_sequences < 0 else min(sequences, max_sequences)
-
-
-def validation_shard(count: int, info: Optional[DistInfo]) -> range:
-    """The validation sequences this rank evaluates: every ``world_size``-th from its rank."""
-    if info is None or not info.enabled:
-        return range(count)
-    return range(info.rank, count, info.world_size)
-
-
-@torch.no_grad()
-def validate(
-    model: nn.Module, cfg: DictConfig, device: torch.device, info: Optional[DistInfo] = None,
-    should_stop: Optional[Callable[[], bool]] = None,
-) -> Optional[dict[str, float]]:
-    """Windowed inference (docs/protocol.md) + sequence metrics on ``cfg.data.val``, frame-weighted.
-
-    With ``info`` of a distributed run every rank evaluates its shard (:func:`validation_shard`);
-    the per-sequence results are gathered and combined in sequence order on every rank, the
-    numbers one process gets.
-
-    Args:
-        should_stop: asked before each sequence, by every rank the same number of times (a
-            collective decision, e.g. a stop signal on any rank); when it says so the validation
-            ends there and None is returned, so a stop waits for one sequence, not the whole pass.
-    """
-    from ppmstereo.data import build_dataset
-    from ppmstereo.evaluation.inference import windowed_inference
-    from ppmstereo.evaluation.metrics import aggregate, sequence_metrics
-
-    with main_process_first(info if info is not None else DistInfo()):
-        dataset = SeededDataset(build_dataset(cfg.data, "val"), seed=cfg.train.seed)
-    count = validation_count(len(dataset), cfg.train.val_max_sequences)
-    was_training = model.training
-    model.eval()
-    amp = validation_amp(cfg, device)
-    results = []
-    shard = list(validation_shard(count, info))
-    turns = -(-count // info.world_size) if info is not None and info.enabled else count
-    for turn in range(turns):  # as many turns on every rank, so should_stop stays collective
-        if should_stop is not None and should_stop():
-            model.train(was_training)
-            return None
-        if turn >= len(shard):
-            continue
-        index = shard[turn]
-        sample = dataset[index]
-        if "disparity" not in sample:
-            raise UserError(f"validation set {cfg.data.val[0].name!r} has no ground truth")
-        pred = windowed_inference(
-            model, sample["left"].to(device), sample["right"].to(device),
-            kernel_size=cfg.eval.kernel_size, stride=cfg.eval.stride, iters=cfg.model.test_iters,
-            windows=cfg.eval.windows, amp=amp,
-        )
-        pred = pred.abs() if cfg.eval.abs_disparity else pred  # as evaluate.py scores it
-        metrics = sequence_metrics(pred.cpu(), sample["disparity"], sample["valid"], tepe=cfg.eval.tepe)
-        results.append((index, metrics, int(sample["left"].shape[0])))
-    model.train(was_training)
-    if info is not None and info.enabled:
-        results = [r for part in gather_objects(results, info) for r in part]
-    results.sort(key=lambda r: r[0])
-    return aggregate([(m, n) for _, m, n in results]) if results else {}
-
-
 def stop_requested(tr: Trainer) -> bool:
     """Whether a stop signal reached any rank (a collective: every rank must ask)."""
     return tr.stop is not None and any_true(tr.stop.requested is not None, tr.info)
@@ -638,73 +450,12 @@ def stop_at_boundary(tr: Trainer, state: TrainState, saved: bool, during: str = 
                           "the same command resumes", signal=tr.stop.requested)
 
 
-def run_validation(tr: Trainer, step: int) -> bool:
-    """Validate on every rank's shard, combine, log on rank 0 (the allocator's cache released
-    first); False if a stop signal ended it early (nothing is logged then)."""
-    start = time.perf_counter()
-    if tr.info.device.type == "cuda":
-        torch.cuda.empty_cache()  # the training step's cached blocks, for the validation windows
-    metrics = validate(tr.bare_model, tr.cfg, tr.info.device, tr.info, should_stop=lambda: stop_requested(tr))
-    if tr.info.device.type == "cuda":
-        torch.cuda.empty_cache()
-    if metrics is None:
-        tr.logger.info(f"validation at step {step} interrupted by a stop signal; a resumed run validates "
-                       "that step first")
-        return False
-    if tr.info.is_main:
-        tr.logger.scalars(step, metrics, "val")
-        text = " ".join(f"{k}={v:.4g}" for k, v in sorted(metrics.items()))
-        tr.logger.info(f"validation at step {step} ({time.perf_counter() - start:.1f}s, "
-                       f"{tr.info.world_size} rank(s)): {text}")
-    barrier(tr.info)
-    return True
-
-
-def validation_due(cfg: DictConfig, step: int) -> bool:
-    """Whether ``step`` is validated: every ``train.val_every`` steps, and the last step unless -1."""
-    every = cfg.train.val_every
-    return step > 0 and every >= 0 and ((every > 0 and step % every == 0) or step == cfg.train.steps)
-
-
 def validate_and_record(tr: Trainer, state: TrainState) -> None:
     """Validate ``state.step``, whose checkpoint is on disk already; a stop during it ends the run
     (:class:`TrainingStopped`) with the step still to validate."""
-    if not run_validation(tr, state.step):
+    if not run_validation(tr, state.step, should_stop=lambda: stop_requested(tr)):
         stop_at_boundary(tr, state, saved=True, during=" (during its validation)")
     state.validated_step = state.step
-
-
-def configure_determinism(cfg: DictConfig, device: torch.device) -> tuple[bool, bool, bool]:
-    """Deterministic kernels on CPU always, on CUDA if ``train.deterministic``; else cuDNN autotuning.
-
-    On CPU with more than one thread, ``index_put_(accumulate=True)`` -- the backward of advanced
-    indexing, e.g. the memory read-out's gather of the picked frames -- adds with parallel atomic
-    float adds, whose order depends on thread timing: at 2 threads two 8-step runs differed by
-    ~5e-4 in the weights. PyTorch's deterministic mode makes it add serially, which measured no
-    slower (the atomic adds contend). On CUDA deterministic kernels cost speed, so they stay opt-in
-    there; otherwise cuDNN autotunes (the crops have a fixed size).
-
-    Returns:
-        The previous ``(deterministic, warn_only, cudnn.benchmark)``, for :func:`restore_determinism`.
-    """
-    previous = (
-        torch.are_deterministic_algorithms_enabled(),
-        torch.is_deterministic_algorithms_warn_only_enabled(),
-        torch.backends.cudnn.benchmark,
-    )
-    if cfg.train.deterministic or device.type == "cpu":
-        torch.use_deterministic_algorithms(True, warn_only=True)
-        torch.backends.cudnn.benchmark = False
-    elif device.type == "cuda":
-        torch.backends.cudnn.benchmark = True
-    return previous
-
-
-def restore_determinism(previous: tuple[bool, bool, bool]) -> None:
-    """Undo :func:`configure_determinism` (the settings are process-wide)."""
-    enabled, warn_only, benchmark = previous
-    torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
-    torch.backends.cudnn.benchmark = benchmark
 
 
 def run_training(cfg: DictConfig, command: Optional[list[str]] = None) -> Path:
