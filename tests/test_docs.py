@@ -129,6 +129,7 @@ PARSERS = {
     "measure_stop_path.py": lambda m, a: m.parse_args(a),
     "measure_dr_startup.py": lambda m, a: m.parse_args(a),
     "gpu_probe.py": lambda m, a: m.parse_args(a),
+    "profile_train_step.py": lambda m, a: m.parse_args(a),
     "convert_checkpoint.py": lambda m, a: m.parse_args(a, m.ARCHS),
 }
 SCRIPT_CMDS = [(p, c) for p, c in COMMANDS if any(t.startswith("scripts/") and t.endswith(".py") for t in c)]
