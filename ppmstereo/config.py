@@ -15,7 +15,7 @@ import copy
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, List, Optional, Sequence, Union
+from typing import Any, Dict, List, Optional, Sequence, Union
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -194,12 +194,14 @@ class SyntheticConfig:
     dropout_prob: float = 0.0  # per frame t >= 1: right view pixel-shuffled (no stereo signal), sample["dropout"]
 
 
-@dataclass
-class RootsConfig:
-    sceneflow: str = "datasets/SceneFlow"
-    dynamic_replica: str = "datasets/dynamic_replica"
-    sintel: str = "datasets/sintel_stereo"
-    south_kensington: str = "datasets/south_kensington"
+#: ``data.roots``' defaults; the mapping is open: a registered dataset of any name reads
+#: ``data.roots.<name>`` (ppmstereo/data/registry.py says which key is missing)
+DEFAULT_ROOTS = {
+    "sceneflow": "datasets/SceneFlow",
+    "dynamic_replica": "datasets/dynamic_replica",
+    "sintel": "datasets/sintel_stereo",
+    "south_kensington": "datasets/south_kensington",
+}
 
 
 @dataclass
@@ -236,7 +238,7 @@ class DataConfig:
     test: List[DatasetSpec] = field(
         default_factory=lambda: [DatasetSpec(name="synthetic", split="test", sample_len=-1)]
     )
-    roots: RootsConfig = field(default_factory=RootsConfig)
+    roots: Dict[str, str] = field(default_factory=lambda: dict(DEFAULT_ROOTS))
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # training: a corrupt or missing file raises (default) | replace (ppmstereo.data.faults)
@@ -512,7 +514,7 @@ __all__ = [
     "LossConfig",
     "MemoryConfig",
     "ModelConfig",
-    "RootsConfig",
+    "DEFAULT_ROOTS",
     "RunConfig",
     "SyntheticConfig",
     "TrainConfig",

@@ -221,7 +221,7 @@ def test_dynamic_replica_tiled_windows_for_a_non_train_split(tmp_path):
     with pytest.raises(ValueError, match="tiled"):
         DynamicReplica(tmp_path, "valid", sample_len=-1, windows="tiled")
     (tmp_path / "s.yaml").write_text("data:\n  test:\n    - {name: sintel, split: test, windows: tiled}\n")
-    with pytest.raises(ValueError, match="Dynamic Replica option"):
+    with pytest.raises(ValueError, match=r"data.test\[0\].windows='tiled' is not an option of 'sintel' \(it reads passes\)"):
         build_dataset(load_config(str(tmp_path / "s.yaml")).data, "test")
 
 

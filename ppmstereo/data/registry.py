@@ -2,14 +2,16 @@
 
 A factory takes ``(spec, data_cfg, augmentor)`` and returns a dataset; ``build_dataset`` builds
 every :class:`~ppmstereo.config.DatasetSpec` of ``data_cfg.<split>``, oversamples it ``repeat``
-times and concatenates the parts. Augmentation (``data_cfg.augment``) is built only for the
+times and concatenates the parts. A dataset declares, when it is registered, which of the spec's
+dataset-specific options it reads (:data:`SPEC_OPTIONS`); a spec that sets another one is refused,
+naming it. Its root is ``data.roots.<name>`` (an open mapping: a new dataset needs no schema edit). Augmentation (``data_cfg.augment``) is built only for the
 ``train`` split and only when ``augment.enabled`` is true.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable, Dict, Optional
+from typing import Any, Callable, Dict, Optional, Sequence
 
 from torch.utils.data import Dataset
 
@@ -18,22 +20,54 @@ from ppmstereo.data.base import Augmentor, ConcatStereo, RepeatStereo
 Factory = Callable[[Any, Any, Optional[Augmentor]], Dataset]
 DATASETS: Dict[str, Factory] = {}
 BUILD_SPLITS = ("train", "val", "test")
+#: the DatasetSpec fields only some datasets read; every other field applies to all of them
+SPEC_OPTIONS = ("passes", "subsets", "things_test_subset", "windows")
+#: dataset name -> the SPEC_OPTIONS it reads (declared by ``register_dataset``)
+DATASET_OPTIONS: Dict[str, tuple[str, ...]] = {}
 
 
-def register_dataset(name: str) -> Callable[[Factory], Factory]:
-    """Decorator: register ``factory(spec, data_cfg, augmentor)`` under ``name``."""
+def register_dataset(name: str, options: Sequence[str] = ()) -> Callable[[Factory], Factory]:
+    """Decorator: register ``factory(spec, data_cfg, augmentor)`` under ``name``; ``options``
+    are the :data:`SPEC_OPTIONS` it reads (a spec setting another one is refused)."""
+    unknown = sorted(set(options) - set(SPEC_OPTIONS))
+    if unknown:
+        raise ValueError(f"dataset {name!r}: {unknown} are not spec options; known: {SPEC_OPTIONS}")
 
     def wrap(factory: Factory) -> Factory:
         if name in DATASETS:
             raise ValueError(f"dataset {name!r} is registered twice")
         DATASETS[name] = factory
+        DATASET_OPTIONS[name] = tuple(options)
         return factory
 
     return wrap
 
 
 def _root(data_cfg: Any, name: str) -> Path:
-    return Path(str(getattr(data_cfg.roots, name)))
+    """``data.roots.<name>``, or an error naming the key that is not given."""
+    given = data_cfg.roots.get(name) if "roots" in data_cfg else None
+    if given is None:
+        raise FileNotFoundError(f"data.roots.{name} is not given: add data.roots.{name}=DIR (its dataset root)")
+    return Path(str(given))
+
+
+def _check_options(spec: Any, split: str, index: int) -> None:
+    """Refuse a spec option that its dataset does not read (it would be ignored silently)."""
+    from ppmstereo.config import DatasetSpec
+
+    default = DatasetSpec()
+    for option in SPEC_OPTIONS:
+        if option not in DATASET_OPTIONS[spec.name] and list_or_value(getattr(spec, option)) != getattr(default, option):
+            reads = ", ".join(DATASET_OPTIONS[spec.name]) or "none of them"
+            raise ValueError(f"data.{split}[{index}].{option}={list_or_value(getattr(spec, option))!r} is not an option "
+                             f"of {spec.name!r} (it reads {reads})")
+
+
+def list_or_value(value: Any) -> Any:
+    """A config value as plain Python (lists of a ListConfig as a list)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
 @register_dataset("synthetic")
@@ -56,7 +90,7 @@ def _synthetic(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Data
     )
 
 
-@register_dataset("sceneflow")
+@register_dataset("sceneflow", options=("passes", "subsets", "things_test_subset"))
 def _sceneflow(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
     from ppmstereo.data.sceneflow import SceneFlow
 
@@ -68,7 +102,7 @@ def _sceneflow(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Data
     )
 
 
-@register_dataset("dynamic_replica")
+@register_dataset("dynamic_replica", options=("windows",))
 def _dynamic_replica(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
     from ppmstereo.data.dynamic_replica import DynamicReplica
 
@@ -79,7 +113,7 @@ def _dynamic_replica(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -
     )
 
 
-@register_dataset("sintel")
+@register_dataset("sintel", options=("passes",))
 def _sintel(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
     """Whole scenes; ``spec.sample_len`` does not apply (Sintel is evaluated per scene)."""
     from ppmstereo.data.sintel import SintelStereo
@@ -141,8 +175,7 @@ def build_dataset(data_cfg: Any, split: str) -> Dataset:
     for spec in specs:
         if spec.name not in DATASETS:
             raise ValueError(f"unknown dataset {spec.name!r} in data.{split}; registered: {sorted(DATASETS)}")
-        if spec.windows != "first" and spec.name != "dynamic_replica":
-            raise ValueError(f"data.{split}: windows={spec.windows!r} is a Dynamic Replica option, not {spec.name!r}'s")
+        _check_options(spec, split, len(parts))
         try:
             ds = DATASETS[spec.name](spec, data_cfg, augmentor)
         except FileNotFoundError as exc:  # name the key and the absolute path, keep the expected tree

@@ -44,8 +44,10 @@ class RecipePlan:
 
 
 def _describe(spec: Any) -> str:
+    from ppmstereo.data.registry import DATASET_OPTIONS
+
     text = f"{spec.name} {spec.split}"
-    if spec.name in ("sceneflow", "sintel"):
+    if "passes" in DATASET_OPTIONS.get(spec.name, ()):
         text += f" [{', '.join(spec.passes)}]"
     if spec.windows != "first":
         text += f" windows={spec.windows}"
