@@ -393,6 +393,21 @@ def _read_yaml(path: Path, seen: tuple[Path, ...]) -> DictConfig:
     return OmegaConf.merge(merged, node)
 
 
+def plain(value: Any) -> Any:
+    """A config value as plain Python (a node as dicts and lists, interpolations resolved)."""
+    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+
+
+def with_updates(cfg: DictConfig, updates: dict[str, Any]) -> DictConfig:
+    """A read-only copy of ``cfg`` with dotted keys replaced (``cfg`` itself is untouched)."""
+    new = copy.deepcopy(cfg)
+    OmegaConf.set_readonly(new, False)
+    for key, value in updates.items():
+        OmegaConf.update(new, key, value, merge=False)
+    OmegaConf.set_readonly(new, True)
+    return new
+
+
 def read_yaml_tree(path: str) -> DictConfig:
     """A config file with its ``base`` files merged underneath, before the schema: what the
     files themselves set (e.g. which ``model.*`` keys an evaluation config gives)."""
@@ -515,6 +530,8 @@ __all__ = [
     "MemoryConfig",
     "ModelConfig",
     "DEFAULT_ROOTS",
+    "plain",
+    "with_updates",
     "RunConfig",
     "SyntheticConfig",
     "TrainConfig",

@@ -53,21 +53,14 @@ def _root(data_cfg: Any, name: str) -> Path:
 
 def _check_options(spec: Any, split: str, index: int) -> None:
     """Refuse a spec option that its dataset does not read (it would be ignored silently)."""
-    from ppmstereo.config import DatasetSpec
+    from ppmstereo.config import DatasetSpec, plain
 
     default = DatasetSpec()
     for option in SPEC_OPTIONS:
-        if option not in DATASET_OPTIONS[spec.name] and list_or_value(getattr(spec, option)) != getattr(default, option):
+        if option not in DATASET_OPTIONS[spec.name] and plain(getattr(spec, option)) != getattr(default, option):
             reads = ", ".join(DATASET_OPTIONS[spec.name]) or "none of them"
-            raise ValueError(f"data.{split}[{index}].{option}={list_or_value(getattr(spec, option))!r} is not an option "
+            raise ValueError(f"data.{split}[{index}].{option}={plain(getattr(spec, option))!r} is not an option "
                              f"of {spec.name!r} (it reads {reads})")
-
-
-def list_or_value(value: Any) -> Any:
-    """A config value as plain Python (lists of a ListConfig as a list)."""
-    from omegaconf import OmegaConf
-
-    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
 @register_dataset("synthetic")

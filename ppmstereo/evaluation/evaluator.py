@@ -13,7 +13,6 @@ baselines and a ``comparison.md`` / ``comparison.json`` next to the model's resu
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import re
@@ -27,6 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from ppmstereo.choices import check_choices
+from ppmstereo.config import with_updates
 from ppmstereo.data.base import FRAME_FLAGS
 from ppmstereo.errors import UserError
 from ppmstereo.runtime import computes_on_cpu, newest_checkpoint, resolve_device
@@ -639,16 +639,6 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def _with_updates(cfg: DictConfig, updates: dict[str, Any]) -> DictConfig:
-    """A copy of the read-only ``cfg`` with dotted keys replaced."""
-    new = copy.deepcopy(cfg)
-    OmegaConf.set_readonly(new, False)
-    for key, value in updates.items():
-        OmegaConf.update(new, key, value, merge=False)
-    OmegaConf.set_readonly(new, True)
-    return new
-
-
 def evaluate_with_baselines(cfg: DictConfig, model_keys: Sequence[str] = ()) -> dict[str, Any]:
     """``run_evaluation`` for ``cfg.eval.method`` and, for the model with ``eval.baselines``, also
     SGBM fair and plain on the same data; prints and writes a comparison table.
@@ -661,12 +651,12 @@ def evaluate_with_baselines(cfg: DictConfig, model_keys: Sequence[str] = ()) -> 
     if cfg.eval.method != "model" or not cfg.eval.baselines:
         return {cfg.eval.method: run_evaluation(cfg, model_keys=model_keys)}
     checkpoint = resolve_checkpoint(cfg)  # fail before any work if there is none
-    cfg = _with_updates(cfg, {"checkpoint": str(checkpoint)})
+    cfg = with_updates(cfg, {"checkpoint": str(checkpoint)})
     dataset = _build_test_dataset(cfg)
     out = {"model": run_evaluation(cfg, dataset, model_keys)}
     model_dir = Path(out["model"]["output_dir"])
     for method in BASELINES:
-        sub = _with_updates(
+        sub = with_updates(
             # the model's result was allowed into model_dir: its baselines there follow it
             cfg, {"eval.method": method, "eval.output_dir": str(model_dir / "baselines" / method),
                   "eval.overwrite": True}

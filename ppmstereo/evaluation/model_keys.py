@@ -11,7 +11,6 @@ does not load the weights is refused, naming it. Keys not given never count.
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 
@@ -19,6 +18,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
+from ppmstereo.config import plain, with_updates
 from ppmstereo.errors import UserError
 
 #: keys (relative to ``model``) refused at evaluation, with the reason
@@ -71,8 +71,8 @@ def apply_model_keys(
     changed = {}
     for key in keys:
         new, old = OmegaConf.select(cfg.model, key), OmegaConf.select(stored.model, key, default="<absent>")
-        if _plain(new) != _plain(old):
-            changed[key] = (_plain(old), _plain(new))
+        if plain(new) != plain(old):
+            changed[key] = (plain(old), plain(new))
     for key in changed:
         if key in REFUSED:
             raise UserError(f"model.{key}: {REFUSED[key]}")
@@ -83,10 +83,7 @@ def apply_model_keys(
     if not changed:
         return model, {}
     names = ", ".join(f"model.{k}" for k in changed)
-    config = copy.deepcopy(stored)
-    OmegaConf.set_readonly(config, False)
-    for key, (_, value) in changed.items():
-        OmegaConf.update(config.model, key, value, merge=False)
+    config = with_updates(stored, {f"model.{k}": new for k, (_, new) in changed.items()})
     rebuilt = build_model(config.model)
     try:  # the weights loaded from the checkpoint, strictly, into the model the keys build
         load_state_dict_strict(rebuilt, model.state_dict(), f"checkpoint {checkpoint}")
@@ -96,7 +93,3 @@ def apply_model_keys(
     for key, (old, new) in changed.items():
         print(f"model.{key}: {old} -> {new}")
     return rebuilt.to(device).eval(), {f"model.{k}": {"checkpoint": o, "evaluated": n} for k, (o, n) in changed.items()}
-
-
-def _plain(value: Any) -> Any:
-    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
