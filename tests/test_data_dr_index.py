@@ -10,6 +10,7 @@ import os
 import tracemalloc
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch.multiprocessing as mp
 
@@ -157,3 +158,12 @@ def test_two_ranks_check_the_files_once(tmp_path):
                        start_method="fork")
     ranks = [json.loads((tmp_path / f"{r}.json").read_text()) for r in (0, 1)]
     assert ranks[0] == {"listings": 3, "clips": 2} and ranks[1] == {"listings": 0, "clips": 2}
+
+
+def test_a_frame_whose_size_is_not_the_index_s_is_named(tmp_path):
+    _dr_tree(tmp_path, "test", seqs=(("seq_a", 3),), with_depth=False)
+    for image in (tmp_path / "test").glob("seq_a_source_*/images/*.png"):  # every frame, both views
+        io.write_image(image, np.zeros((10, 12, 3), np.uint8))
+    ds = DynamicReplica(tmp_path, "test", sample_len=3)
+    with pytest.raises(DatasetFormatError, match=r"seq_a_source_left-0000.png: decoded size \(10, 12\) != image.size \(8, 12\)"):
+        ds[0]

@@ -328,7 +328,7 @@ class RepeatStereo(Dataset):
         self.dataset.set_epoch(epoch)
 
     def missing_ground_truth(self) -> Optional[str]:
-        return _missing_ground_truth(self.dataset)
+        return ground_truth_gap(self.dataset)
 
     def __add__(self, other: Dataset) -> "ConcatStereo":
         return ConcatStereo([self, other])
@@ -359,7 +359,7 @@ class ConcatStereo(Dataset):
         return self.datasets[part][index - start]
 
     def missing_ground_truth(self) -> Optional[str]:
-        return next((why for why in (_missing_ground_truth(d) for d in self.datasets) if why), None)
+        return next((why for why in (ground_truth_gap(d) for d in self.datasets) if why), None)
 
     def set_epoch(self, epoch: int) -> None:
         for ds in self.datasets:
@@ -371,7 +371,8 @@ class ConcatStereo(Dataset):
         return ConcatStereo([self, other])
 
 
-def _missing_ground_truth(dataset: Dataset) -> Optional[str]:
+def ground_truth_gap(dataset: Dataset) -> Optional[str]:
+    """``dataset.missing_ground_truth()`` for any dataset (None for one without the method)."""
     check = getattr(dataset, "missing_ground_truth", None)
     return check() if callable(check) else None
 

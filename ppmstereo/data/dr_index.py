@@ -21,7 +21,6 @@ Delete the cache file to force a re-check after editing files inside a sequence 
 
 from __future__ import annotations
 
-import gzip
 import hashlib
 import json
 import os
@@ -34,7 +33,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from ppmstereo.data import io
-from ppmstereo.data.errors import CorruptFileError, DatasetFormatError
+from ppmstereo.data.errors import DatasetFormatError
 
 INDEX_VERSION = 1
 #: How a sequence's problem is raised: a listed file that is not there, or files that disagree.
@@ -74,14 +73,15 @@ class DRIndex:
 
 def read_index(index: Path, split_dir: Path, cache: bool = True) -> DRIndex:
     """The checked index of ``split_dir`` from ``index``, from the cache when it is current."""
+    if not cache:
+        return _build(index, split_dir)
     key = _cache_key(index, split_dir)
-    if cache:
-        for path in _cache_paths(index):
-            found = _load_cached(path, key)
-            if found is not None:
-                return found
+    for path in _cache_paths(index):
+        found = _load_cached(path, key)
+        if found is not None:
+            return found
     built = _build(index, split_dir)
-    if cache and not built.problems.any():
+    if not built.problems.any():
         _save_cached(index, key, built)
     return built
 
@@ -91,7 +91,7 @@ def read_index(index: Path, split_dir: Path, cache: bool = True) -> DRIndex:
 
 def _build(index: Path, split_dir: Path) -> DRIndex:
     grouped: Dict[str, Dict[str, List[tuple]]] = defaultdict(lambda: defaultdict(list))
-    for ann in _annotations(index):
+    for ann in io.iter_dr_annotations(index):
         try:
             grouped[ann["sequence_name"]][ann["camera_name"]].append(_lean(ann))
         except (KeyError, TypeError):
@@ -113,37 +113,6 @@ def _build(index: Path, split_dir: Path) -> DRIndex:
         problems=np.array([p.encode() for p in problems], dtype=bytes),
         no_depth=np.array([m.encode() for m in no_depth], dtype=bytes),
     )
-
-
-def _annotations(index: Path):
-    """The index's dicts one at a time (decoded object by object: the text, not ≈1 GB of dicts,
-    is what peaks in memory)."""
-    try:
-        with gzip.open(index, "rb") as f:
-            text = f.read().decode("utf-8")
-    except (OSError, EOFError, UnicodeDecodeError) as exc:
-        raise CorruptFileError(f"cannot read Dynamic Replica index (gzip JSON): {index}: {exc}") from None
-    decoder, pos, end = json.JSONDecoder(), _skip(text, 0), len(text)
-    if not text.startswith("[", pos):
-        raise DatasetFormatError(f"Dynamic Replica index must hold a JSON list: {index}")
-    pos = _skip(text, pos + 1)
-    while pos < end and text[pos] != "]":
-        try:
-            obj, pos = decoder.raw_decode(text, pos)
-        except json.JSONDecodeError as exc:
-            raise CorruptFileError(f"cannot read Dynamic Replica index (gzip JSON): {index}: {exc}") from None
-        yield obj
-        pos = _skip(text, pos)
-        if pos < end and text[pos] == ",":
-            pos = _skip(text, pos + 1)
-    if pos >= end:
-        raise CorruptFileError(f"cannot read Dynamic Replica index (gzip JSON): {index}: the list is not closed")
-
-
-def _skip(text: str, pos: int) -> int:
-    while pos < len(text) and text[pos] in " \t\r\n":
-        pos += 1
-    return pos
 
 
 def _lean(ann: Dict[str, Any]) -> tuple:

@@ -184,10 +184,12 @@ class DynamicReplica(StereoVideoDataset):
 
     def load_arrays(self, index: int):
         arrays, meta = super().load_arrays(index)
-        clip = self.clips[index]
-        if arrays["left"].shape[1:3] != tuple(clip.extra["size"]):
+        first = self.clips.first_row(index)  # the index's row of the clip's first frame (no second Clip)
+        size = tuple(int(v) for v in self.index.sizes[first])
+        if arrays["left"].shape[1:3] != size:
             raise DatasetFormatError(
-                f"{clip.left[0]}: decoded size {arrays['left'].shape[1:3]} != image.size {tuple(clip.extra['size'])} in the index"
+                f"{self.split_dir / self.index.left[first].decode()}: decoded size {arrays['left'].shape[1:3]} "
+                f"!= image.size {size} in the index"
             )
         return arrays, meta
 
@@ -207,7 +209,16 @@ class ClipTable(abc.Sequence):
         return len(self.columns)
 
     def __getitem__(self, i: int) -> Clip:  # type: ignore[override]
+        s, ref, stride, length = self._row(i)
+        return self.dataset.clip(s, ref, stride, length)
+
+    def first_row(self, i: int) -> int:
+        """The index row (:class:`~ppmstereo.data.dr_index.DRIndex`) of clip ``i``'s first frame."""
+        s, ref, _, _ = self._row(i)
+        return int(self.dataset.index.offsets[s]) + ref
+
+    def _row(self, i: int) -> tuple[int, int, int, int]:
         if not -len(self) <= i < len(self):
             raise IndexError(f"clip {i} out of range [0, {len(self)})")
         s, ref, stride, length = (int(v) for v in self.columns[i])
-        return self.dataset.clip(s, ref, stride, length)
+        return s, ref, stride, length

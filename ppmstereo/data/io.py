@@ -20,7 +20,7 @@ import json
 import re
 import warnings
 from pathlib import Path
-from typing import Any, BinaryIO, Dict, List, Sequence, Tuple, Union
+from typing import Any, BinaryIO, Dict, Iterator, List, Sequence, Tuple, Union
 
 import cv2
 import numpy as np
@@ -202,17 +202,45 @@ def write_dr_depth(path: PathLike, depth: np.ndarray) -> None:
     _imwrite(path, np.ascontiguousarray(d.astype(np.float16)).view(np.uint16))
 
 
-def load_dr_annotations(path: PathLike) -> List[Dict[str, Any]]:
-    """The ``frame_annotations_<split>.jgz`` index: a gzip'd JSON list of per-frame dicts."""
+def iter_dr_annotations(path: PathLike) -> Iterator[Dict[str, Any]]:
+    """The ``frame_annotations_<split>.jgz`` index's per-frame dicts, one at a time.
+
+    The gzip'd JSON list is decoded object by object, so the text, not every dict at once
+    (≈1.6 GB for DR train, docs/benchmarks.md), is what a reader that keeps only a few fields of
+    each holds at its peak.
+    """
     path = _require(path)
     try:
         with gzip.open(path, "rb") as f:
-            data = json.loads(f.read().decode("utf-8"))
-    except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            text = f.read().decode("utf-8")
+    except (OSError, EOFError, UnicodeDecodeError) as exc:
         raise CorruptFileError(f"cannot read Dynamic Replica index (gzip JSON): {path}: {exc}") from None
-    if not isinstance(data, list):
-        raise DatasetFormatError(f"Dynamic Replica index must hold a JSON list, got {type(data).__name__}: {path}")
-    return data
+    decoder, pos, end = json.JSONDecoder(), _skip_space(text, 0), len(text)
+    if not text.startswith("[", pos):
+        raise DatasetFormatError(f"Dynamic Replica index must hold a JSON list: {path}")
+    pos = _skip_space(text, pos + 1)
+    while pos < end and text[pos] != "]":
+        try:
+            obj, pos = decoder.raw_decode(text, pos)
+        except json.JSONDecodeError as exc:
+            raise CorruptFileError(f"cannot read Dynamic Replica index (gzip JSON): {path}: {exc}") from None
+        yield obj
+        pos = _skip_space(text, pos)
+        if pos < end and text[pos] == ",":
+            pos = _skip_space(text, pos + 1)
+    if pos >= end:
+        raise CorruptFileError(f"cannot read Dynamic Replica index (gzip JSON): {path}: the list is not closed")
+
+
+def _skip_space(text: str, pos: int) -> int:
+    while pos < len(text) and text[pos] in " \t\r\n":
+        pos += 1
+    return pos
+
+
+def load_dr_annotations(path: PathLike) -> List[Dict[str, Any]]:
+    """The ``frame_annotations_<split>.jgz`` index as a list of per-frame dicts."""
+    return list(iter_dr_annotations(path))
 
 
 _NDC_FORMATS = ("ndc_isotropic", "ndc_norm_image_bounds")

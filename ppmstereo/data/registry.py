@@ -4,7 +4,8 @@ A factory takes ``(spec, data_cfg, augmentor)`` and returns a dataset; ``build_d
 every :class:`~ppmstereo.config.DatasetSpec` of ``data_cfg.<split>``, oversamples it ``repeat``
 times and concatenates the parts. A dataset declares, when it is registered, which of the spec's
 dataset-specific options it reads (:data:`SPEC_OPTIONS`); a spec that sets another one is refused,
-naming it. Its root is ``data.roots.<name>`` (an open mapping: a new dataset needs no schema edit). Augmentation (``data_cfg.augment``) is built only for the
+naming it. Its root is ``data.roots.<name>`` (an open mapping: a new dataset needs no schema edit).
+Augmentation (``data_cfg.augment``) is built only for the
 ``train`` split and only when ``augment.enabled`` is true.
 """
 
@@ -15,7 +16,7 @@ from typing import Any, Callable, Dict, Optional, Sequence
 
 from torch.utils.data import Dataset
 
-from ppmstereo.data.base import Augmentor, ConcatStereo, RepeatStereo
+from ppmstereo.data.base import Augmentor, ConcatStereo, RepeatStereo, ground_truth_gap
 
 Factory = Callable[[Any, Any, Optional[Augmentor]], Dataset]
 DATASETS: Dict[str, Factory] = {}
@@ -43,9 +44,14 @@ def register_dataset(name: str, options: Sequence[str] = ()) -> Callable[[Factor
     return wrap
 
 
+def _given_root(data_cfg: Any, name: str) -> Optional[str]:
+    """``data.roots.<name>`` as given, or None."""
+    return data_cfg.roots.get(name) if "roots" in data_cfg else None
+
+
 def _root(data_cfg: Any, name: str) -> Path:
     """``data.roots.<name>``, or an error naming the key that is not given."""
-    given = data_cfg.roots.get(name) if "roots" in data_cfg else None
+    given = _given_root(data_cfg, name)
     if given is None:
         raise FileNotFoundError(f"data.roots.{name} is not given: add data.roots.{name}=DIR (its dataset root)")
     return Path(str(given))
@@ -129,7 +135,7 @@ def _south_kensington(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) 
 
 def _root_hint(data_cfg: Any, name: str) -> str:
     """``data.roots.<name>=<given> (<absolute>)`` for a dataset read from a root, else nothing."""
-    given = getattr(data_cfg.roots, name, None) if "roots" in data_cfg else None
+    given = _given_root(data_cfg, name)
     if given is None:
         return ""
     return f"data.roots.{name}={given} ({Path(str(given)).resolve()}): "
@@ -174,7 +180,7 @@ def build_dataset(data_cfg: Any, split: str) -> Dataset:
         except FileNotFoundError as exc:  # name the key and the absolute path, keep the expected tree
             raise FileNotFoundError(f"data.{split}[{len(parts)}] ({spec.name}, split {spec.split!r}): "
                                     f"{_root_hint(data_cfg, spec.name)}{exc}") from None
-        missing = getattr(ds, "missing_ground_truth", lambda: None)() if split == "train" else None
+        missing = ground_truth_gap(ds) if split == "train" else None
         if missing:  # found now, not in the collate of a batch hours into the run
             raise FileNotFoundError(f"data.train[{len(parts)}] ({spec.name}, split {spec.split!r}): "
                                     f"training needs ground truth for every clip: {missing}")
