@@ -214,11 +214,16 @@ def require_finished(checkpoint: Path, steps: int) -> dict[str, Any]:
     from ppmstereo.checkpoint import load_checkpoint
 
     payload = load_checkpoint(checkpoint, map_location="cpu", mmap=True)
+    check_finished(payload, checkpoint, steps)
+    return payload
+
+
+def check_finished(payload: dict[str, Any], checkpoint: Path, steps: int) -> None:
+    """Refuse a checkpoint payload that stopped before ``steps`` (see :func:`require_finished`)."""
     done = int(payload.get("step", 0))
     if done < steps:
         raise SystemExit(f"{checkpoint} stopped at step {done} of {steps} (a stop signal?); "
                          "rerun the same command to resume it")
-    return payload
 
 
 def alpha_grad_consistency(payload: dict[str, Any]) -> dict[str, dict[str, float]]:
@@ -490,16 +495,16 @@ def collect_runs(run_dirs: Sequence[Path], preset: Optional[str] = None) -> list
     ``<run>/eval/last/<preset>/result_eval.json`` (``preset`` may be left out when there is one)."""
     import re
 
-    from ppmstereo.checkpoint import stored_config
+    from ppmstereo.checkpoint import load_checkpoint, stored_config
 
     rows: list[dict[str, Any]] = []
     for run in run_dirs:
         checkpoint = run / "checkpoints" / "last.pt"
         if not checkpoint.is_file():
             raise SystemExit(f"--collect: {checkpoint} not found (a run directory of train.py)")
-        payload = require_finished(checkpoint, 0)
+        payload = load_checkpoint(checkpoint, map_location="cpu", mmap=True)
         cfg = stored_config(payload, checkpoint)
-        require_finished(checkpoint, int(cfg.train.steps))
+        check_finished(payload, checkpoint, int(cfg.train.steps))  # the steps its own config asked for
         results = sorted((run / "eval" / "last").glob(f"{preset or '*'}/result_eval.json"))
         if len(results) != 1:
             found = [str(r.parent.name) for r in results] or "none"

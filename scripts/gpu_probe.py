@@ -73,8 +73,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads), "MKL_NUM_THREADS": str(args.threads)}
     start = time.perf_counter()
-    procs = []
-    for name, cmd in run_commands(args):
+    procs, runs = [], run_commands(args)
+    for name, cmd in runs:
         log = open(out / f"{name}.log", "w")
         procs.append((name, subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT), log))
     print(f"started {len(procs)} runs ({args.steps} steps each) on {args.device}; logs in {out}", flush=True)
@@ -88,7 +88,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         return 1
     trained = time.perf_counter() - start
     combine = [sys.executable, str(ROOT / "scripts" / "ablate.py"), "--combine",
-               *[str(out / name) for name, _ in run_commands(args)], "--reference", REFERENCE,
+               *[str(out / name) for name, _ in runs], "--reference", REFERENCE,
                "--out", str(out / "combined")]
     done = subprocess.run(combine, cwd=ROOT, env=env, capture_output=True, text=True)
     print(done.stdout, end="")

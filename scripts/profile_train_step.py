@@ -143,6 +143,8 @@ def _timed_step(tr: Any, cfg: Any, batches: Iterator[Any], timer: PartTimer) -> 
     """One step as ``loop.train_step`` takes it (one micro-batch), each phase timed."""
     import torch
 
+    from ppmstereo.training.loop import gradient_norm
+
     with timer.part("loader"):
         batch = next(batches)
     tr.model.train()
@@ -154,7 +156,7 @@ def _timed_step(tr: Any, cfg: Any, batches: Iterator[Any], timer: PartTimer) -> 
     with timer.part("backward"):
         loss.backward()
     with timer.part("optimizer"):
-        norm = torch.nn.utils.get_total_norm([p.grad for p in tr.model.parameters() if p.grad is not None])
+        norm = gradient_norm(tr.model)  # as loop.train_step computes and clips it
         if cfg.train.clip_grad > 0:
             torch.nn.utils.clip_grads_with_norm_(tr.model.parameters(), cfg.train.clip_grad, norm)
         tr.optimizer.step()
