@@ -260,22 +260,20 @@ def train_step(tr: Trainer, batches: Any, memory_stats: bool = False) -> tuple[d
     if tr.scaler is not None:
         tr.scaler.unscale_(tr.optimizer)
     norm = gradient_norm(tr.model)
-    if not bool(torch.isfinite(norm)):
-        if tr.scaler is not None:  # unscale_ found the inf: step() skips, update() lowers the scale
-            tr.scaler.step(tr.optimizer)
-            tr.scaler.update()
-            return metrics, "amp", out
+    finite = bool(torch.isfinite(norm))
+    if not finite and tr.scaler is None:
         tr.optimizer.zero_grad(set_to_none=True)
         return metrics, "gradient", out
-    metrics["grad_norm"] = norm
-    if tr.cfg.train.clip_grad > 0:
-        nn.utils.clip_grads_with_norm_(tr.model.parameters(), tr.cfg.train.clip_grad, norm)
-    if tr.scaler is not None:
+    if finite:
+        metrics["grad_norm"] = norm
+        if tr.cfg.train.clip_grad > 0:
+            nn.utils.clip_grads_with_norm_(tr.model.parameters(), tr.cfg.train.clip_grad, norm)
+    if tr.scaler is not None:  # after an inf found by unscale_, step() skips and update() lowers the scale
         tr.scaler.step(tr.optimizer)
         tr.scaler.update()
     else:
         tr.optimizer.step()
-    return metrics, None, out
+    return metrics, None if finite else "amp", out
 
 
 def gradient_norm(model: nn.Module) -> torch.Tensor:
