@@ -260,11 +260,11 @@ def train_step(tr: Trainer, batches: Any, memory_stats: bool = False) -> tuple[d
     if tr.scaler is not None:
         tr.scaler.unscale_(tr.optimizer)
     norm = gradient_norm(tr.model)
-    finite = bool(torch.isfinite(norm))
-    if not finite and tr.scaler is None:
+    norm_finite = bool(torch.isfinite(norm))
+    if not norm_finite and tr.scaler is None:
         tr.optimizer.zero_grad(set_to_none=True)
         return metrics, "gradient", out
-    if finite:
+    if norm_finite:
         metrics["grad_norm"] = norm
         if tr.cfg.train.clip_grad > 0:
             nn.utils.clip_grads_with_norm_(tr.model.parameters(), tr.cfg.train.clip_grad, norm)
@@ -273,7 +273,7 @@ def train_step(tr: Trainer, batches: Any, memory_stats: bool = False) -> tuple[d
         tr.scaler.update()
     else:
         tr.optimizer.step()
-    return metrics, None if finite else "amp", out
+    return metrics, None if norm_finite else "amp", out
 
 
 def gradient_norm(model: nn.Module) -> torch.Tensor:
