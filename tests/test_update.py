@@ -186,3 +186,21 @@ def test_conv3d_through_2d_convs_equals_conv3d(kernel):
     pad = tuple(k // 2 for k in kernel)
     torch.testing.assert_close(conv3d(x, w, b, pad), F.conv3d(x, w, b, padding=pad), rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(conv3d(x, w, None, pad), F.conv3d(x, w, None, padding=pad), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("kernel", [(1, 1, 1), (1, 1, 3), (3, 3, 3)])
+def test_conv3d_through_2d_convs_has_conv3d_gradients(kernel):
+    """Training goes through the shortcut: its input, weight and bias gradients are F.conv3d's."""
+    from ppmstereo.update.conv3d import conv3d
+
+    torch.manual_seed(1)
+    x = torch.randn(2, 4, 3, 5, 6)
+    w, b = torch.randn(9, 4, *kernel), torch.randn(9)
+    pad = tuple(k // 2 for k in kernel)
+    grads = []
+    for fn in (lambda *a: conv3d(*a, pad), lambda *a: F.conv3d(*a, padding=pad)):
+        leaves = [t.clone().requires_grad_(True) for t in (x, w, b)]
+        (fn(*leaves) * torch.linspace(-1, 1, 9).view(1, 9, 1, 1, 1)).sum().backward()
+        grads.append([t.grad for t in leaves])
+    for ours, ref in zip(*grads):
+        torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-4)

@@ -131,7 +131,8 @@ def training_parts(cfg: Any) -> tuple[nn.Module, torch.optim.Optimizer, nn.Modul
 
     model = build_model(cfg.model).train()
     model.activation_checkpointing = bool(cfg.train.activation_checkpointing)
-    optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps)
+    # fused=False: the traced step is a GPU's, whose AdamW is PyTorch's default, not the CPU's fused one
+    optimizer = build_optimizer(model, cfg.train.lr, cfg.train.weight_decay, cfg.train.eps, fused=False)
     return model, optimizer, build_loss(cfg.loss)
 
 

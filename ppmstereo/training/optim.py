@@ -2,19 +2,30 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import nn
 from torch.optim.lr_scheduler import OneCycleLR
 
 
 def build_optimizer(
-    model: nn.Module, lr: float = 3e-4, weight_decay: float = 1e-5, eps: float = 1e-8
+    model: nn.Module, lr: float = 3e-4, weight_decay: float = 1e-5, eps: float = 1e-8,
+    fused: Optional[bool] = None,
 ) -> torch.optim.AdamW:
-    """AdamW over the trainable parameters (frozen ones, e.g. a frozen ConvNeXt, are left out)."""
+    """AdamW over the trainable parameters (frozen ones, e.g. a frozen ConvNeXt, are left out).
+
+    ``fused``: None (default) takes PyTorch's fused AdamW when every parameter is on the CPU and
+    PyTorch's own default elsewhere (a GPU run's optimizer is unchanged). On the CPU PyTorch's
+    default is a Python loop over the tensors: the tiny preset's 1.46 M parameters took about
+    10 ms a step that way and 2 ms fused (docs/benchmarks.md). Same update up to float rounding.
+    """
     params = [p for p in model.parameters() if p.requires_grad]
     if not params:
         raise ValueError("the model has no trainable parameters")
-    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, eps=eps)
+    if fused is None:
+        fused = all(p.device.type == "cpu" for p in params) or None
+    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, eps=eps, fused=fused)
 
 
 def build_scheduler(

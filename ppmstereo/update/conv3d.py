@@ -6,6 +6,7 @@ path (``slow_conv3d``), while 2-D convolutions take oneDNN. Two of the shapes ar
 of a view of the same memory, with the same weights and zero padding, and the others one 2-D
 convolution over all frames:
 
+* (1, 1, 1): a matrix product over the channels;
 * (1, 1, k): the (T h) rows as one height axis, kernel (1, k);
 * (k, 1, 1): the (h w) pixels as one width axis, kernel (k, 1);
 * (kt, kh, kw), e.g. the 3x3x3 heads: the frames as a batch, the kt temporal slices of the kernel
@@ -45,6 +46,8 @@ def conv3d(
     if not (via_2d and same):
         return F.conv3d(x, weight, bias, padding=padding, groups=groups)  # GPU, or not 'same': no shortcut
     x = x.contiguous()
+    if kt == 1 and kh == 1 and kw == 1 and groups == 1:
+        return _pointwise(x, weight, bias)
     if kt == 1 and kh == 1:
         y = F.conv2d(x.view(b, c, t * h, w), weight[:, :, 0].contiguous(), bias, padding=(0, kw // 2), groups=groups)
         return y.view(b, -1, t, h, w)
@@ -56,6 +59,21 @@ def conv3d(
         bs = bias.chunk(groups) if bias is not None else [None] * groups
         return torch.cat([_conv3d_by_frames(*args) for args in zip(xs, ws, bs)], dim=1)
     return _conv3d_by_frames(x, weight, bias)
+
+
+def _pointwise(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
+    """1x1x1 kernel as one matrix product per sample: (C_out, C_in) @ (C_in, T h w).
+
+    oneDNN's 2-D 1x1 convolution of a channels-first tensor is slow when C_out is large: the
+    convex mask's 32 -> 432 conv of the tiny preset (2 560 pixels) took 4.3 ms forward as a 2-D
+    convolution and 0.55 ms as this product (2 threads; docs/benchmarks.md).
+    """
+    b, c, t, h, w = x.shape
+    w2 = weight.reshape(weight.shape[0], c)
+    y = torch.matmul(w2, x.view(b, c, t * h * w))
+    if bias is not None:
+        y = y + bias.view(1, -1, 1)
+    return y.view(b, -1, t, h, w)
 
 
 def _conv3d_by_frames(x: Tensor, weight: Tensor, bias: Optional[Tensor]) -> Tensor:
