@@ -17,7 +17,6 @@ CORR_IMPLS = ("reg", "alt")
 CORR_POOLS = ("floor", "ceil")
 MASK_KINDS = ("convex2d", "convex3d")
 HANDOFFS = ("released", "consistent")
-POLICIES = ("none", "full", "memflow", "latest", "random", "xmem", "rmem", "ppm")
 # PPM's variant terms (paper §3.6, the released code's ``official`` forms); ``none`` = the term off
 SIMILARITIES = ("paper", "official", "none")
 REDUNDANCIES = ("paper", "official", "none")
@@ -52,9 +51,9 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "model.corr.pool": CORR_POOLS,
     "model.update.upsample": MASK_KINDS,
     "model.handoff": HANDOFFS,
-    "model.memory.policy": POLICIES,
-    "model.memory.similarity": SIMILARITIES,
-    "model.memory.redundancy": REDUNDANCIES,
+    # model.memory.policy: the registered policies (ppmstereo/memory/registry.py checks it)
+    "model.memory.options.ppm.similarity": SIMILARITIES,
+    "model.memory.options.ppm.redundancy": REDUNDANCIES,
     "model.memory.weights": WEIGHT_MODES,
     "model.memory.pe": PE_KINDS,
     "model.memory.softmax_scale": SOFTMAX_SCALES,

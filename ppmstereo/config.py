@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Union
@@ -91,16 +92,10 @@ class UpdateConfig:
 class MemoryConfig:
     """PPM memory and its variants (§3.6, Algorithm 1; ablations of Tables 2-5)."""
 
-    policy: str = "ppm"  # none | full | memflow | latest | random | xmem | rmem | ppm
+    policy: str = "ppm"  # none | full | memflow | latest | random | xmem | rmem | ppm, or one you register
     k: int = 5  # frames read per query (top-K)
     qk_dim: int = 128  # query/key channels of to_qk
-    pick: bool = True  # off: attend to all candidates, play still on
     play: bool = True  # off: plain read-out of the picked frames
-    use_confidence: bool = True  # QAM term S^c
-    # Each of PPM's variant terms is one key; `none` switches the term off (Tables 4-5).
-    similarity: str = "paper"  # QAM's S^r factor: paper (avg-pool + L2) | official (max-pool, channel mean, cosine) | none
-    pool_size: int = 4  # pooling factor of the similarity descriptor
-    redundancy: str = "paper"  # QAM's regulariser R: paper exp(-t_k/T) | official exp(-n_k/(sum n + T)) | none
     weights: str = "sum"  # play's key weights: sum (S / sum S, paper) | mean (S / mean S, released code) | none
     pe: str = "learned"  # play's temporal PE: learned (interpolated) | sinusoid (released code) | none
     pe_frames: int = 5  # learned PE size = training clip length
@@ -113,10 +108,9 @@ class MemoryConfig:
     v_init: str = "default"  # default (PyTorch conv init) | identity (to_v = I: v = F_cost at init)
     alpha_init: float = 0.0  # the read-out gain alpha at init (released: 0, the gate starts closed)
     readout_dtype: str = "auto"  # auto (autocast's) | bf16 (the release casts q, k, v to bf16, out to fp32)
-    seed: int = 0  # for policy=random
-    usage_ema: float = 0.8  # rmem relevance smoothing
-    ucb_c: float = 1.5  # rmem exploration constant
-    ucb_offset: float = 8.0  # rmem count offset
+    # Each policy's own hyperparameters, by policy name, e.g. options.ppm.similarity, options.rmem.ucb_c:
+    # declared by the policy (ppmstereo/memory/registry.py), their defaults filled in at load.
+    options: Dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -342,11 +336,21 @@ class EvalConfig:
 #: The config layout's version, stored in every checkpoint; :func:`migrate` reads older ones.
 #: 2: ``model.memory.use_{similarity,redundancy,weights,pe}`` merged into their kind keys (``none`` = off);
 #: ``model.memory.return_trace`` removed (the trace is asked of the forward pass).
-CONFIG_VERSION = 2
+#: 3: the policies' own keys moved from ``model.memory`` to ``model.memory.options.<policy>``
+#: (:data:`MOVED_MEMORY_KEYS`).
+CONFIG_VERSION = 3
+
+#: ``model.memory.<key>`` of version 2 -> the policy whose ``options`` hold it now. A YAML file or
+#: an override that still sets the old key is moved there (with a warning); a stored config too.
+MOVED_MEMORY_KEYS = {
+    "pick": "ppm", "use_confidence": "ppm", "similarity": "ppm", "pool_size": "ppm", "redundancy": "ppm",
+    "seed": "random", "usage_ema": "rmem", "ucb_c": "rmem", "ucb_offset": "rmem",
+}
 
 #: Keys that no longer exist -> what to write instead (docs/changelog.md).
 RENAMED = {
-    f"model.memory.use_{key}": f"was renamed: set model.memory.{key}=none to switch the term off (else one of "
+    f"model.memory.use_{key}": f"was renamed: set model.memory.{'options.ppm.' if key in MOVED_MEMORY_KEYS else ''}{key}=none "
+                               f"to switch the term off (else one of "
                                f"{', '.join(v for v in kinds if v != 'none')})"
     for key, kinds in (("similarity", choices.SIMILARITIES), ("redundancy", choices.REDUNDANCIES),
                        ("weights", choices.WEIGHT_MODES), ("pe", choices.PE_KINDS))
@@ -426,7 +430,45 @@ def _renamed_keys(delta: Any, prefix: str = "") -> list[str]:
     return found
 
 
+def current_key(key: str) -> str:
+    """A dotted key in today's layout: version 2's ``model.memory.<key>`` of a policy's own option
+    becomes ``model.memory.options.<policy>.<key>``; any other key is returned as it is."""
+    head, _, name = key.rpartition(".")
+    if head in ("model.memory", "memory") and name in MOVED_MEMORY_KEYS:
+        return f"{head}.options.{MOVED_MEMORY_KEYS[name]}.{name}"
+    return key
+
+
+def _move_memory_keys(data: dict) -> list[str]:
+    """Move version 2's flat policy keys of ``data`` (a plain nested dict, changed in place) into
+    ``model.memory.options.<policy>``; returns the keys moved (``model.memory.<key>``)."""
+    memory = (data.get("model") or {}).get("memory") if isinstance(data.get("model"), dict) else None
+    if not isinstance(memory, dict):
+        return []
+    moved = [key for key in MOVED_MEMORY_KEYS if key in memory]
+    for key in moved:
+        options = memory.setdefault("options", {}) or {}
+        memory["options"] = options
+        options.setdefault(MOVED_MEMORY_KEYS[key], {})[key] = memory.pop(key)
+    return [f"model.memory.{key}" for key in moved]
+
+
+def _with_memory_keys_moved(delta: Any, source: str) -> Any:
+    """``delta`` with version 2's flat policy keys moved (:data:`MOVED_MEMORY_KEYS`), warning once per key."""
+    model = delta.get("model") if isinstance(delta, (DictConfig, dict)) else None
+    memory = model.get("memory") if isinstance(model, (DictConfig, dict)) else None
+    if not isinstance(memory, (DictConfig, dict)) or not any(key in memory for key in MOVED_MEMORY_KEYS):
+        return delta
+    data = OmegaConf.to_container(delta, resolve=False) if isinstance(delta, DictConfig) else copy.deepcopy(delta)
+    for old in _move_memory_keys(data):
+        key = old.rpartition(".")[2]
+        warnings.warn(f"{source}: {old} is now model.memory.options.{MOVED_MEMORY_KEYS[key]}.{key} "
+                      "(moved there; docs/changelog.md)", FutureWarning, stacklevel=3)
+    return OmegaConf.create(data)
+
+
 def _merge_checked(schema: DictConfig, delta: Any, source: str) -> DictConfig:
+    delta = _with_memory_keys_moved(delta, source)
     renamed = _renamed_keys(delta)
     if renamed:
         raise ConfigError(f"{source}: {renamed[0]} {RENAMED[renamed[0]]}")
@@ -466,18 +508,30 @@ def load_config(path: Union[None, str, Sequence[str]] = None, overrides: Sequenc
         cfg = _merge_checked(cfg, delta, "command line")
     OmegaConf.resolve(cfg)
     _check_choices(cfg, " + ".join(str(one) for one in paths) or "defaults", overrides)
+    _fill_policy_options(cfg)
     OmegaConf.set_readonly(cfg, True)
     return cfg
 
 
+def _fill_policy_options(cfg: DictConfig) -> None:
+    """``model.memory.options``: every registered policy's defaults under what was given (checked)."""
+    from ppmstereo.memory.registry import filled_options
+
+    cfg.model.memory.options = filled_options(OmegaConf.to_container(cfg.model.memory.options, resolve=True))
+
+
 def _check_choices(cfg: DictConfig, files: str, overrides: Sequence[str] = ()) -> None:
     """The choices check, the error attributed to the command line when an override set the key."""
+    from ppmstereo.memory.registry import check_policy  # the registered policies and their options
+
     try:
+        check_policy(cfg.model.memory)
         choices.check_choices(cfg)
     except choices.ChoiceError as exc:
         given = {o.split("=", 1)[0].strip() for o in overrides}
         head = re.sub(r"\[\d+\]", "", exc.key).split(".")
-        from_command_line = any(".".join(head[:n]) in given for n in range(1, len(head) + 1)) or exc.key in given
+        from_command_line = (any(".".join(head[:n]) in given for n in range(1, len(head) + 1)) or exc.key in given
+                             or any(g.startswith(exc.key + ".") for g in given))
         raise ConfigError(f"{'command line' if from_command_line else files}: {exc}") from None
 
 
@@ -489,6 +543,8 @@ def migrate(data: dict) -> dict:
     ``use_similarity`` / ``use_redundancy`` / ``use_weights`` / ``use_pe`` flags; a false flag
     becomes ``none`` in the matching kind key, a true one leaves the kind as it was;
     ``return_trace`` (a default for the forward pass's argument) is dropped.
+    Version 2 (before 2026-12-18): the policies' own keys flat in ``model.memory``; they move to
+    ``model.memory.options.<policy>`` (:data:`MOVED_MEMORY_KEYS`), values unchanged.
     """
     out = copy.deepcopy(dict(data))
     version = int(out.get("version", 1))
@@ -500,6 +556,8 @@ def migrate(data: dict) -> dict:
             if not memory.pop(f"use_{key}", True):
                 memory[key] = "none"
         memory.pop("return_trace", None)
+    if version < 3:
+        _move_memory_keys(out)
     out["version"] = CONFIG_VERSION
     return out
 
@@ -509,6 +567,7 @@ def config_from_dict(data: dict) -> DictConfig:
     migrated from an older layout first (:func:`migrate`)."""
     cfg = _merge_checked(OmegaConf.structured(Config), OmegaConf.create(migrate(data)), "stored config")
     _check_choices(cfg, "stored config")
+    _fill_policy_options(cfg)
     return cfg
 
 
@@ -528,6 +587,7 @@ __all__ = [
     "EvalConfig",
     "LossConfig",
     "MemoryConfig",
+    "current_key",
     "ModelConfig",
     "DEFAULT_ROOTS",
     "plain",

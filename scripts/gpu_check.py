@@ -74,7 +74,7 @@ def machine(args: argparse.Namespace, device: torch.device) -> dict[str, Any]:
 def sdpa(args: argparse.Namespace, device: torch.device) -> dict[str, Any]:
     """Which SDPA backends accept each policy's read-out call."""
     from ppmstereo.config import load_config
-    from ppmstereo.memory import POLICIES
+    from ppmstereo.memory import POLICY_REGISTRY
     from ppmstereo.memory.readout import attend
 
     cfg = load_config(str(ROOT / "configs" / "model" / f"{args.preset}.yaml")).model
@@ -82,15 +82,16 @@ def sdpa(args: argparse.Namespace, device: torch.device) -> dict[str, Any]:
     h, w = args.height // 4, args.width // 4
     dtype = torch.bfloat16 if device.type == "cuda" else torch.float32
     out = {}
-    for policy in POLICIES:
-        if policy == "none":
+    for policy, entry in POLICY_REGISTRY.items():
+        if entry.selector is None:
             continue
         n = args.frames
         q = torch.randn(n, h * w, d, device=device, dtype=dtype)
         kk = torch.randn(n, k, h * w, d, device=device, dtype=dtype)
         v = torch.randn(n, k, h * w, c, device=device, dtype=dtype)
-        valid = torch.ones(n, k, dtype=torch.bool, device=device) if policy in ("latest", "memflow", "xmem", "rmem") else None
-        with_mass = policy in ("xmem", "rmem")
+        # what the selector declares it hands the read-out (ppmstereo/memory/registry.py)
+        valid = torch.ones(n, k, dtype=torch.bool, device=device) if entry.selector.needs_valid else None
+        with_mass = entry.selector.needs_mass
         row: dict[str, Any] = {}
         if device.type == "cuda":
             from torch.nn.attention import SDPBackend, sdpa_kernel

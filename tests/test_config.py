@@ -74,7 +74,7 @@ def test_old_keys_on_the_command_line_say_what_they_became():
 
     with pytest.raises(ConfigError, match=r"model.memory.use_pe was renamed: set model.memory.pe=none"):
         load_config(None, ["model.memory.use_pe=false"])
-    with pytest.raises(ConfigError, match=r"use_similarity was renamed: set model.memory.similarity=none"):
+    with pytest.raises(ConfigError, match=r"use_similarity was renamed: set model.memory.options.ppm.similarity=none"):
         load_config(None, ["model.memory.use_similarity=false"])
     with pytest.raises(ConfigError, match=r"return_trace was removed"):
         load_config(None, ["model.memory.return_trace=true"])
@@ -95,9 +95,10 @@ def test_a_version_1_checkpoint_config_migrates_and_its_checkpoint_loads(tmp_pat
     new = migrate(old)
     assert "use_pe" in old["model"]["memory"]  # the input is left as it was
     memory = new["model"]["memory"]
-    assert new["version"] == CONFIG_VERSION and not any(k.startswith("use_") and k != "use_confidence" for k in memory)
+    assert new["version"] == CONFIG_VERSION and not any(k.startswith("use_") for k in memory)
     assert "return_trace" not in memory
-    assert (memory["pe"], memory["redundancy"], memory["similarity"], memory["weights"]) == ("none", "none", "paper", "sum")
+    ppm = memory["options"]["ppm"]  # version 3 keeps PPM's own keys there
+    assert (memory["pe"], ppm["redundancy"], ppm["similarity"], memory["weights"]) == ("none", "none", "paper", "sum")
     cfg = config_from_dict(old)
     assert cfg.model.memory.pe == "none" and cfg.model.encoder.sst_temporal  # keys added since: defaults
     model = build_model(cfg.model)
@@ -105,7 +106,7 @@ def test_a_version_1_checkpoint_config_migrates_and_its_checkpoint_loads(tmp_pat
     path = tmp_path / "old.pt"
     save_checkpoint(path, {"config": old, "model": model.state_dict(), "step": 1})
     loaded, loaded_cfg = build_model_from_checkpoint(path)
-    assert loaded_cfg.version == CONFIG_VERSION and loaded_cfg.model.memory.redundancy == "none"
+    assert loaded_cfg.version == CONFIG_VERSION and loaded_cfg.model.memory.options.ppm.redundancy == "none"
     with pytest.raises(Exception, match="newer"):
         migrate({**old, "version": CONFIG_VERSION + 1})
 

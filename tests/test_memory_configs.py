@@ -34,9 +34,12 @@ def test_ablation_is_a_small_memory_delta(path):
     cfg = load_config(str(path))  # loads alone over the schema defaults
     delta = OmegaConf.load(path)
     assert set(delta.keys()) == {"model"} and set(delta.model.keys()) == {"memory"}
-    assert 1 <= len(delta.model.memory) <= 3
-    for key, value in delta.model.memory.items():
-        assert cfg.model.memory[key] == value
+    given = {k: v for k, v in delta.model.memory.items() if k != "options"}
+    given.update({f"options.{p}.{k}": v for p, opts in delta.model.memory.get("options", {}).items()
+                  for k, v in opts.items()})
+    assert 1 <= len(given) <= 3
+    for key, value in given.items():
+        assert OmegaConf.select(cfg.model.memory, key) == value
     mem = build_memory(cfg.model.memory, context_dim=8, value_dim=8)
     assert mem.out_channels == 8
 

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 
 from ppmstereo.config import load_config
-from ppmstereo.memory import POLICIES
+from ppmstereo.memory import policy_names
 from ppmstereo.memory.readout import attend, fused_head_size
 from ppmstereo.model import build_model
 
@@ -39,7 +39,7 @@ def _step(policy: str, frames: int, k: int = 2):
     return cfg
 
 
-@pytest.mark.parametrize("policy", [p for p in POLICIES if p != "none"])
+@pytest.mark.parametrize("policy", [p for p in policy_names() if p != "none"])
 def test_every_policy_reads_out_on_a_fused_kernel(policy, monkeypatch):
     calls = _record_sdpa(monkeypatch)
     cfg = _step(policy, frames=4)  # T = 4 > K = 2: the banks evict, xmem / rmem need the mass

@@ -5,19 +5,18 @@ import math
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-from ppmstereo.config import MemoryConfig
 from ppmstereo.memory import build_memory
 from ppmstereo.memory.bank import FrameBank, LatestSelector, MemFlowSelector, RMemSelector, XMemSelector
 from ppmstereo.memory.base import MemoryKeys, MemoryState, Selection
 from ppmstereo.memory.policies import RandomSelector
+from _memory import memory_node
 
 B, CTX, VAL, QK, H, W = 2, 6, 5, 4, 4, 6
 
 
 def make(policy, **kw):
-    cfg = OmegaConf.structured(MemoryConfig(policy=policy, qk_dim=QK, **kw))
+    cfg = memory_node(policy, qk_dim=QK, **kw)
     torch.manual_seed(0)
     mem = build_memory(cfg, context_dim=CTX, value_dim=VAL)
     with torch.no_grad():

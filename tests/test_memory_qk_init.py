@@ -4,18 +4,18 @@ default (a converted checkpoint overwrites any init anyway)."""
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-from ppmstereo.config import MemoryConfig, load_config
+from ppmstereo.config import load_config
 from ppmstereo.memory import build_memory, init_qk
 from ppmstereo.memory.stats import summarize_stats
+from _memory import memory_node
 
 CTX, VAL, QK = 16, 8, 16
 
 
 def make(**kw):
     torch.manual_seed(0)
-    return build_memory(OmegaConf.structured(MemoryConfig(qk_dim=QK, k=3, **kw)), context_dim=CTX, value_dim=VAL)
+    return build_memory(memory_node(qk_dim=QK, k=3, **kw), context_dim=CTX, value_dim=VAL)
 
 
 def test_tied_copies_q_rows_onto_k_rows_and_gain_scales():

@@ -4,18 +4,17 @@ import math
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-from ppmstereo.config import MemoryConfig
-from ppmstereo.memory import POLICIES, build_memory
+from ppmstereo.memory import build_memory, policy_names
 from ppmstereo.memory.pick import add_counts, top_k
 from ppmstereo.memory.play import LearnedTemporalPE, SinusoidTemporalPE, play_weights
+from _memory import memory_node
 
 B, CTX, VAL, QK, H, W = 2, 6, 5, 4, 4, 6
 
 
 def make(policy="ppm", **kw):
-    cfg = OmegaConf.structured(MemoryConfig(policy=policy, qk_dim=QK, **kw))
+    cfg = memory_node(policy, qk_dim=QK, **kw)
     torch.manual_seed(0)
     return build_memory(cfg, context_dim=CTX, value_dim=VAL)
 
@@ -192,7 +191,7 @@ def test_ppm_with_k_ge_t_and_no_weights_equals_full(play):
     torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
 
 
-@pytest.mark.parametrize("policy", [p for p in POLICIES if p != "none"])
+@pytest.mark.parametrize("policy", [p for p in policy_names() if p != "none"])
 def test_every_parameter_gets_a_gradient(policy):
     mem = make(policy, k=2)
     mem.train()
@@ -209,7 +208,7 @@ def test_none_policy_is_identity_with_value_projection():
     assert mem.values(f_cost).shape == f_cost.shape
 
 
-@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize("policy", policy_names())
 @pytest.mark.parametrize("variant", [{}, {"pe": "sinusoid", "similarity": "official",
                                           "redundancy": "official", "weights": "mean",
                                           "softmax_scale": "official"}])

@@ -5,9 +5,7 @@ import math
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-from ppmstereo.config import MemoryConfig
 from ppmstereo.memory import build_memory
 from ppmstereo.memory.stats import (
     attention_probe,
@@ -18,12 +16,13 @@ from ppmstereo.memory.stats import (
     summarize_states,
     summarize_stats,
 )
+from _memory import memory_node
 
 B, CTX, VAL, QK, H, W = 2, 6, 5, 4, 4, 6
 
 
 def make(policy="ppm", **kw):
-    cfg = OmegaConf.structured(MemoryConfig(policy=policy, qk_dim=QK, **kw))
+    cfg = memory_node(policy, qk_dim=QK, **kw)
     torch.manual_seed(0)
     return build_memory(cfg, context_dim=CTX, value_dim=VAL)
 

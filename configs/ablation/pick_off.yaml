@@ -1,4 +1,6 @@
 # Table 4, pick/play: no top-K selection (attend to all frames), play still on.
 model:
   memory:
-    pick: false
+    options:
+      ppm:
+        pick: false

@@ -1,5 +1,7 @@
 # Table 4, pick/play: neither (all frames, plain read-out).
 model:
   memory:
-    pick: false
+    options:
+      ppm:
+        pick: false
     play: false

@@ -1,5 +1,7 @@
 # Table 4, QAM terms: confidence S^c only.
 model:
   memory:
-    similarity: none
-    redundancy: none
+    options:
+      ppm:
+        similarity: none
+        redundancy: none

@@ -1,4 +1,6 @@
 # Table 4, QAM terms: confidence + redundancy (S = S^c + R), no similarity.
 model:
   memory:
-    similarity: none
+    options:
+      ppm:
+        similarity: none

@@ -1,4 +1,6 @@
 # Table 4, QAM terms: confidence + similarity, no redundancy regulariser.
 model:
   memory:
-    redundancy: none
+    options:
+      ppm:
+        redundancy: none

@@ -1,5 +1,7 @@
 # Table 4, QAM terms: similarity only.
 model:
   memory:
-    use_confidence: false
-    redundancy: none
+    options:
+      ppm:
+        use_confidence: false
+        redundancy: none

@@ -1,4 +1,6 @@
 # Table 4, QAM terms: similarity with redundancy, no confidence.
 model:
   memory:
-    use_confidence: false
+    options:
+      ppm:
+        use_confidence: false

@@ -9,8 +9,10 @@ model:
   corr:
     pool: floor              # the release's avg-pool (an odd width drops its last column), at every width
   memory:
-    similarity: official     # adaptive max-pool, channel mean, cosine (transposed index)
-    redundancy: official     # exp(-n_k / (sum n + T)), counts from 1, per query row
+    options:
+      ppm:
+        similarity: official     # adaptive max-pool, channel mean, cosine (transposed index)
+        redundancy: official     # exp(-n_k / (sum n + T)), counts from 1, per query row
     weights: mean            # play weights S / mean(S) over the picked frames (per query)
     pe: sinusoid             # fixed sinusoid over t / (T - 1) (T = 1 guarded)
     softmax_scale: official  # constant c^-1/2 * log_12000(2c)

@@ -13,7 +13,9 @@ from ppmstereo.data.base import (
     collate_stereo,
 )
 from ppmstereo.data.errors import CorruptFileError, DatasetFormatError
-from ppmstereo.data.registry import DATASETS, build_augmentor, build_dataset, build_spec_dataset, register_dataset
+from ppmstereo.data.registry import (
+    DATASETS, build_augmentor, build_dataset, build_spec_dataset, dataset_root, register_dataset,
+)
 from ppmstereo.data.synthetic import SyntheticStereoVideo
 
 __all__ = [
@@ -30,5 +32,6 @@ __all__ = [
     "build_dataset",
     "build_spec_dataset",
     "collate_stereo",
+    "dataset_root",
     "register_dataset",
 ]

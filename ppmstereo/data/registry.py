@@ -49,7 +49,7 @@ def _given_root(data_cfg: Any, name: str) -> Optional[str]:
     return data_cfg.roots.get(name) if "roots" in data_cfg else None
 
 
-def _root(data_cfg: Any, name: str) -> Path:
+def dataset_root(data_cfg: Any, name: str) -> Path:
     """``data.roots.<name>``, or an error naming the key that is not given."""
     given = _given_root(data_cfg, name)
     if given is None:
@@ -94,7 +94,7 @@ def _sceneflow(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Data
     from ppmstereo.data.sceneflow import SceneFlow
 
     return SceneFlow(
-        _root(data_cfg, "sceneflow"), split=spec.split, sample_len=spec.sample_len, passes=list(spec.passes),
+        dataset_root(data_cfg, "sceneflow"), split=spec.split, sample_len=spec.sample_len, passes=list(spec.passes),
         subsets=list(spec.subsets), things_test_subset=spec.things_test_subset,
         first_n_frames=spec.first_n_frames, sequences=list(spec.sequences), augmentor=augmentor,
         seed=data_cfg.augment.seed,
@@ -106,7 +106,7 @@ def _dynamic_replica(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -
     from ppmstereo.data.dynamic_replica import DynamicReplica
 
     return DynamicReplica(
-        _root(data_cfg, "dynamic_replica"), split=spec.split, sample_len=spec.sample_len,
+        dataset_root(data_cfg, "dynamic_replica"), split=spec.split, sample_len=spec.sample_len,
         first_n_frames=spec.first_n_frames, sequences=list(spec.sequences), augmentor=augmentor,
         seed=data_cfg.augment.seed, windows=spec.windows,
     )
@@ -118,7 +118,7 @@ def _sintel(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset
     from ppmstereo.data.sintel import SintelStereo
 
     return SintelStereo(
-        _root(data_cfg, "sintel"), passes=list(spec.passes), first_n_frames=spec.first_n_frames,
+        dataset_root(data_cfg, "sintel"), passes=list(spec.passes), first_n_frames=spec.first_n_frames,
         sequences=list(spec.sequences), augmentor=augmentor, seed=data_cfg.augment.seed,
     )
 
@@ -128,7 +128,7 @@ def _south_kensington(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) 
     from ppmstereo.data.south_kensington import SouthKensington
 
     return SouthKensington(
-        _root(data_cfg, "south_kensington"), sample_len=spec.sample_len, first_n_frames=spec.first_n_frames,
+        dataset_root(data_cfg, "south_kensington"), sample_len=spec.sample_len, first_n_frames=spec.first_n_frames,
         sequences=list(spec.sequences), augmentor=augmentor, seed=data_cfg.augment.seed,
     )
 

@@ -32,7 +32,7 @@ TRAIN_ONLY = ("train_iters",)
 
 def given_model_keys(config_paths: Sequence[Optional[str]], overrides: Sequence[str]) -> list[str]:
     """The ``model.*`` leaf keys (without the ``model.`` prefix) that the files or overrides set."""
-    from ppmstereo.config import read_yaml_tree
+    from ppmstereo.config import current_key, read_yaml_tree
 
     keys: list[str] = []
     for path in config_paths:
@@ -42,7 +42,7 @@ def given_model_keys(config_paths: Sequence[Optional[str]], overrides: Sequence[
         key = item.split("=", 1)[0].strip()
         if key.startswith("model."):
             keys.append(key[len("model."):])
-    return list(dict.fromkeys(keys))
+    return list(dict.fromkeys(current_key(key) for key in keys))
 
 
 def _leaves(node: Any, prefix: str = "") -> list[str]:

@@ -3,7 +3,9 @@
 ``build_memory(cfg.model.memory, context_dim=..., value_dim=...)`` is the only place that reads
 the memory config; it returns a :class:`MemoryReadout` (see ``base.py`` for the call sequence).
 
-Policies (``memory.policy``), each a :class:`FrameSelector` behind one shared read-out:
+Policies (``memory.policy``): each a :class:`FrameSelector` registered with
+``@register_policy`` (``registry.py``: the one place a policy is added, with its options dataclass,
+read from ``model.memory.options.<policy>``), behind one shared read-out:
 
 =========  ===============================================================  ============
 policy     frames read by query frame t                                     file
@@ -17,36 +19,32 @@ memflow    frame t and the previous frame (FIFO of one past frame)          bank
 xmem       bank of K frames, least-used evicted, first/newest protected     bank.py
 rmem       bank of K frames, first kept, oldest (train) / UCB (test) evict  bank.py
 =========  ===============================================================  ============
+
+A policy of your own: docs/architecture.md.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from .bank import FrameBank, LatestSelector, MemFlowSelector, RMemSelector, XMemSelector
+from .bank import FrameBank, LatestSelector, MemFlowSelector, RMemOptions, RMemSelector, XMemSelector
 from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selection
 from .play import LearnedTemporalPE, SinusoidTemporalPE
-from .policies import FullSelector, PPMSelector, RandomSelector
-from .qam import build_qam, official_softmax_scale
+from .policies import FullSelector, PPMOptions, PPMSelector, RandomOptions, RandomSelector
+from .registry import POLICY_REGISTRY, check_policy, policy_entry, policy_names, policy_options, register_policy
+from .qam import official_softmax_scale
 from .readout import (
     QK_INITS, READOUT_DTYPES, V_INITS, AttentionMemory, NoMemory, attend, init_qk, init_v, readout_knocked_out,
 )
 
-from ppmstereo.choices import (  # noqa: F401  (re-exported)
-    PE_KINDS,
-    POLICIES,
-    REDUNDANCIES,
-    SIMILARITIES,
-    SOFTMAX_SCALES,
-    WEIGHT_MODES,
-    check_choices,
-)
+from ppmstereo.choices import check_choices
 
 
 def _checked(cfg: Any) -> Any:
     """``cfg`` (a ``model.memory`` node) after the one check of its choice keys (a config from
     :func:`ppmstereo.config.load_config` passed it already; a hand-made node is checked here)."""
     check_choices({"model": {"memory": cfg}})
+    check_policy(cfg)
     return cfg
 
 
@@ -56,25 +54,12 @@ def build_selector(cfg: Any) -> FrameSelector:
 
 
 def _selector(cfg: Any) -> FrameSelector:
-    policy = cfg.policy
     if cfg.k < 1:
         raise ValueError(f"memory.k must be >= 1, got {cfg.k}")
-    if policy == "ppm":
-        qam = build_qam(cfg.similarity, cfg.redundancy, cfg.use_confidence, cfg.pool_size)
-        return PPMSelector(cfg.k, pick=cfg.pick, qam=qam)
-    if policy == "full":
-        return FullSelector()
-    if policy == "random":
-        return RandomSelector(cfg.k, seed=cfg.seed)
-    if policy == "latest":
-        return LatestSelector(cfg.k)
-    if policy == "memflow":
-        return MemFlowSelector()
-    if policy == "xmem":
-        return XMemSelector(cfg.k)
-    if policy == "rmem":
-        return RMemSelector(cfg.k, ema=cfg.usage_ema, ucb_c=cfg.ucb_c, ucb_offset=cfg.ucb_offset)
-    raise ValueError(f"memory.policy {policy!r} has no selector")  # pragma: no cover
+    entry = policy_entry(cfg.policy)
+    if entry.selector is None:
+        raise ValueError(f"memory.policy {cfg.policy!r} has no selector")
+    return entry.selector.from_config(cfg, policy_options(cfg))
 
 
 def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: bool = True) -> MemoryReadout:
@@ -113,7 +98,7 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
 
 
 __all__ = [
-    "POLICIES",
+    "POLICY_REGISTRY",
     "AttentionMemory",
     "FrameBank",
     "FrameSelector",
@@ -125,8 +110,11 @@ __all__ = [
     "MemoryReadout",
     "MemoryState",
     "NoMemory",
+    "PPMOptions",
     "PPMSelector",
+    "RMemOptions",
     "RMemSelector",
+    "RandomOptions",
     "RandomSelector",
     "Selection",
     "SinusoidTemporalPE",
@@ -136,5 +124,10 @@ __all__ = [
     "init_qk",
     "init_v",
     "build_selector",
+    "check_policy",
+    "policy_entry",
+    "policy_names",
+    "policy_options",
     "readout_knocked_out",
+    "register_policy",
 ]

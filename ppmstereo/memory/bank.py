@@ -17,12 +17,14 @@ the statistics as they are.
 from __future__ import annotations
 
 import math
-from typing import Optional
+from dataclasses import dataclass
+from typing import Any, Optional
 
 import torch
 from torch import Tensor
 
 from .base import FrameSelector, MemoryKeys, MemoryState, Selection
+from .registry import register_policy
 
 
 class FrameBank:
@@ -118,6 +120,11 @@ class BankSelector(FrameSelector):
 
     capacity: int
     protect_first: bool = False
+    needs_valid = True  # a bank that is not full yet has empty slots
+
+    @classmethod
+    def from_config(cls, cfg: Any, options: Any) -> "BankSelector":
+        return cls(cfg.k)
 
     def priority(self, frames: Tensor, extra: dict[str, Tensor], training: bool) -> Optional[Tensor]:
         """(B, capacity) eviction priority of the bank's current entries; None = oldest first."""
@@ -144,6 +151,7 @@ class BankSelector(FrameSelector):
         return Selection(indices=indices, valid=valid)  # empty slots masked; no host check
 
 
+@register_policy("latest", summary="the K most recent frames up to t (FIFO bank)")
 class LatestSelector(BankSelector):
     """``latest``: query t reads the K most recent frames up to itself, t-K+1..t (FIFO bank).
 
@@ -157,6 +165,7 @@ class LatestSelector(BankSelector):
         self.capacity = k
 
 
+@register_policy("memflow", summary="frame t and the previous frame (FIFO of one past frame)")
 class MemFlowSelector(LatestSelector):
     """``memflow``: MemFlow's memory for optical flow, a FIFO of one past frame.
 
@@ -167,7 +176,12 @@ class MemFlowSelector(LatestSelector):
     def __init__(self) -> None:
         super().__init__(2)
 
+    @classmethod
+    def from_config(cls, cfg: Any, options: Any) -> "MemFlowSelector":
+        return cls()
 
+
+@register_policy("xmem", summary="bank of K frames, least-used evicted, first/newest protected")
 class XMemSelector(BankSelector):
     """``xmem``: XMem-style working memory of K frames with least-frequently-used eviction.
 
@@ -202,6 +216,16 @@ class XMemSelector(BankSelector):
         return {"usage_sum": usage_sum, "reads": reads}
 
 
+@dataclass(frozen=True)
+class RMemOptions:
+    """``model.memory.options.rmem``."""
+
+    usage_ema: float = 0.8  # relevance smoothing
+    ucb_c: float = 1.5  # exploration constant
+    ucb_offset: float = 8.0  # read-count offset
+
+
+@register_policy("rmem", options=RMemOptions, summary="bank of K frames, first kept, oldest (train) / UCB (test) evicted")
 class RMemSelector(BankSelector):
     """``rmem``: RMem-style restricted memory bank of K frames.
 
@@ -223,6 +247,10 @@ class RMemSelector(BankSelector):
         self.ema = ema
         self.ucb_c = ucb_c
         self.ucb_offset = ucb_offset
+
+    @classmethod
+    def from_config(cls, cfg: Any, options: RMemOptions) -> "RMemSelector":
+        return cls(cfg.k, ema=options.usage_ema, ucb_c=options.ucb_c, ucb_offset=options.ucb_offset)
 
     extra_frame_axes = {"relevance": 1, "reads": 1}
 

@@ -19,7 +19,8 @@ that a caller can carry it across windows of a long video.
 Policies differ only in *which frames* each query frame reads. That choice is a
 :class:`FrameSelector` (``policies.py`` for the stateless ones and PPM, ``bank.py`` for the
 bank-style ones); the projections, play and attention read-out are shared
-(:class:`ppmstereo.memory.readout.AttentionMemory`). A new policy is one new selector class.
+(:class:`ppmstereo.memory.readout.AttentionMemory`). A new policy is one new selector class,
+registered with ``@register_policy`` (``registry.py``).
 """
 
 from __future__ import annotations
@@ -154,11 +155,19 @@ class FrameSelector:
     their own: everything that changes lives in :class:`MemoryState`.
     """
 
+    #: set when ``select`` returns a valid mask (a bank's empty slots): the read-out masks them
+    needs_valid: bool = False
     #: set when ``observe`` needs the attention mass each read slot received
     needs_mass: bool = False
     #: ``init_extra``'s keys -> their number of frame axes after the batch axis (for
     #: :meth:`MemoryState.carried`); keys not listed are not per frame
     extra_frame_axes: dict[str, int] = {}
+
+    @classmethod
+    def from_config(cls, cfg: Any, options: Any) -> "FrameSelector":
+        """The selector of a ``model.memory`` node ``cfg`` (``cfg.k``: frames read) and this policy's
+        options (its registered dataclass, :mod:`ppmstereo.memory.registry`)."""
+        return cls()
 
     def init_extra(self, batch: int, frames: int, device: torch.device) -> dict[str, Tensor]:
         """Policy statistics for a fresh state (stored in ``MemoryState.extra``)."""
