@@ -54,7 +54,7 @@ def test_eval_outputs_trace_and_carried_states():
         assert [s.iteration for s in again.memory_states] == [2, 2, 4]
         assert [len(again.trace[s]) for s in SCALE_NAMES] == [1, 1, 2]  # only this call's picks
         assert model(left, right).disparity.shape == (1, 3, 1, 64, 96)  # test_iters default
-    assert model.test_iters == 8 and model.train_iters == 4
+    assert model.test_iters == 3 and model.train_iters == 3
 
 
 def test_input_errors():

@@ -6,11 +6,11 @@ base: [../data/synthetic.yaml]
 
 eval:
   name: synthetic
-  # The paper tests with N = 20, twice the N = 10 it trains with; the tiny preset trains with
-  # N = 4, so the embedded default tests with twice that (its model.test_iters): at N = 20 the
-  # tiny model took 20 s per 24-frame test clip on 2 CPU cores, over 5 minutes for the split.
-  # The real-data presets keep N = 20; eval.iters=20 gives the paper's count here too.
-  iters: 8
+  # The paper tests with N = 20, twice the N = 10 it trains with. The tiny model is best at the
+  # N it trains with (its model.test_iters; the validation runs are in configs/model/ppmstereo_tiny.yaml
+  # and docs/results.md), so the embedded default tests at N = 3. The real-data presets keep N = 20;
+  # eval.iters=20 gives the paper's count here too.
+  iters: 3
   # both δ columns, and the EPE on the frames degraded on purpose (defocus + noise)
   columns: [epe, epe_degraded, bad_1px, bad_3px, tepe, temp_bad_1px, temp_bad_3px]
 data:

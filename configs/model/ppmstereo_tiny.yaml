@@ -5,9 +5,13 @@ base: [ppmstereo.yaml]
 model:
   hidden_dim: 32
   context_dim: 32
-  train_iters: 4           # 2 at 1/16, 2 at 1/8, 4 at 1/4. Trained with 3 (1 at the coarse scales),
-                           # a 300-step model's EPE (4 test clips; released hand-off) went from 3.6 px at N = 3 to 21 at N = 8, 63 at 20
-  test_iters: 8
+  # 1 at 1/16, 1 at 1/8, 3 at 1/4, in training and at test. Chosen by 1-thread runs of the embedded
+  # default (docs/results.md), validation EPE / δ3px on the 8 val clips: 4 iterations (900 steps,
+  # K = 5) scored 1.267 / 9.28 at N = 4 and 1.351 / 9.66 at N = 8; 3 iterations (870 steps, K = 5)
+  # 1.269 / 8.90 at N = 3 at two thirds of the step time; 2 iterations (1160 steps, K = 3) 1.432 /
+  # 9.38. Testing with more iterations than trained hurt each of them (3 -> 6: 1.296 -> 1.528).
+  train_iters: 3
+  test_iters: 3
   # Trained from scratch, so the finer stage starts at the coarse estimate (model.py): with the
   # release's sign flip a 100-step run reached a validation EPE (8 clips, N = 8) of 4.09 px, 2.71 without.
   handoff: consistent

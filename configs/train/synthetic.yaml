@@ -7,14 +7,15 @@ base: [../model/ppmstereo_tiny.yaml, ../data/synthetic.yaml]
 run:
   name: synthetic_tiny
 
-# 900 steps of batch 1 (900 clips of 5 frames, 64x128): chosen to fit in 15 minutes on 2 CPU
-# cores (two 1000-step runs took 13 min 43 s and 15 min 05 s then), but a machine of this kind can
-# be 3x slower; the README's quick start gives the measured runs, with their machines. Chosen by 1-thread runs (validation
-# EPE on the 8 val clips at N = 8, seeds 0 and 1): 900 steps of batch 1 reached 1.255 and 1.330 px,
-# 600 of batch 2 1.224 and 1.367 (lr 1e-3: 1.430, 3e-3: 1.357), and a step of batch 1 costs 0.6x
-# one of batch 2, so batch 1 trains the same model in less time. lr 2e-3 (not the paper's 3e-4).
+# 870 steps of batch 1 (870 clips of 5 frames, 64x128), at N = 3 (the tiny preset): sized to fit
+# 15 minutes on a 2-core CPU whose 2048^2 matmul runs at 64 GMAC/s, with headroom; the measured
+# runs, their machines and the derivation are in the README and docs/results.md. Chosen by 1-thread
+# runs (validation EPE / δ3px on the 8 val clips, seed 0; docs/results.md): at N = 3 and
+# K = 5, 870 steps reached 1.269 / 8.90 (lr 3e-3: 1.432 / 10.37; loss.gamma 0.8: 1.273 / 8.92);
+# K = 3 at 960 steps 1.296 / 9.13 and, seed 1, 1.299 / 9.36. Earlier, at batch 2, lr 1e-3 and 3e-3
+# were behind 2e-3, and a step of batch 1 cost 0.6x one of batch 2. lr 2e-3 (not the paper's 3e-4).
 train:
-  steps: 900
+  steps: 870
   batch_size: 1
   lr: 2.0e-3
   pct_start: 0.05
@@ -22,7 +23,7 @@ train:
   device: auto
   save_every: 150
   keep_last: 2
-  val_every: 450
+  val_every: 435
   val_max_sequences: 4
   log_every: 10
   image_every: 50
