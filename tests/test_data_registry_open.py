@@ -18,7 +18,7 @@ def toy(monkeypatch):
 
     @registry.register_dataset("toy_ds")
     def _toy(spec, data_cfg, augmentor):
-        seen["root"] = registry._root(data_cfg, "toy_ds")
+        seen["root"] = registry.dataset_root(data_cfg, "toy_ds")
         return SyntheticStereoVideo("test", 1, 2, 32, 64, seed=0)
 
     return seen

@@ -53,7 +53,7 @@ def test_a_given_memory_key_is_applied_printed_and_recorded(checkpoint, tmp_path
 
 def test_keys_that_cannot_apply_are_refused_or_reported(checkpoint, tmp_path, capsys):
     assert "model.test_iters: evaluation uses eval.iters" in _refused(capsys, f"checkpoint={checkpoint}",
-                                                                       "model.test_iters=3")
+                                                                       "model.test_iters=5")
     err = _refused(capsys, f"checkpoint={checkpoint}", "model.encoder.stem_channels=16")
     assert "model.encoder.stem_channels cannot be applied to" in err and "does not load" in err
     _evaluate(f"checkpoint={checkpoint}", "model.memory.alpha_init=0.5", f"eval.output_dir={tmp_path / 'a'}")

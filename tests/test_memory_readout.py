@@ -231,4 +231,4 @@ def test_shape_errors_name_shapes():
     with pytest.raises(ValueError, match="confidence"):
         mem(f_cost, v, u[..., :2], keys, mem.init_state(B, 3, inp.device))
     with pytest.raises(ValueError, match="memory.policy"):
-        make("lru")
+        make("nosuch")
