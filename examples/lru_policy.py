@@ -36,9 +36,7 @@ class LRUSelector(BankSelector):
     extra_frame_axes = {"last_read": 1}  # (B, T): carried to the next window like any frame axis
 
     def __init__(self, k: int, protect_first: bool = True) -> None:
-        if k < 1:
-            raise ValueError(f"k must be >= 1, got {k}")
-        self.capacity = k
+        super().__init__(k)  # the bank's capacity, k checked
         self.protect_first = protect_first
 
     @classmethod

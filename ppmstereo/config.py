@@ -446,9 +446,9 @@ def _move_memory_keys(data: dict) -> list[str]:
     if not isinstance(memory, dict):
         return []
     moved = [key for key in MOVED_MEMORY_KEYS if key in memory]
+    if moved:
+        memory["options"] = options = memory.get("options") or {}
     for key in moved:
-        options = memory.setdefault("options", {}) or {}
-        memory["options"] = options
         options.setdefault(MOVED_MEMORY_KEYS[key], {})[key] = memory.pop(key)
     return [f"model.memory.{key}" for key in moved]
 
@@ -461,9 +461,8 @@ def _with_memory_keys_moved(delta: Any, source: str) -> Any:
         return delta
     data = OmegaConf.to_container(delta, resolve=False) if isinstance(delta, DictConfig) else copy.deepcopy(delta)
     for old in _move_memory_keys(data):
-        key = old.rpartition(".")[2]
-        warnings.warn(f"{source}: {old} is now model.memory.options.{MOVED_MEMORY_KEYS[key]}.{key} "
-                      "(moved there; docs/changelog.md)", FutureWarning, stacklevel=3)
+        warnings.warn(f"{source}: {old} is now {current_key(old)} (moved there; docs/changelog.md)",
+                      FutureWarning, stacklevel=3)
     return OmegaConf.create(data)
 
 

@@ -122,6 +122,11 @@ class BankSelector(FrameSelector):
     protect_first: bool = False
     needs_valid = True  # a bank that is not full yet has empty slots
 
+    def __init__(self, k: int) -> None:
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        self.capacity = k
+
     @classmethod
     def from_config(cls, cfg: Any, options: Any) -> "BankSelector":
         return cls(cfg.k)
@@ -159,11 +164,6 @@ class LatestSelector(BankSelector):
     frames (t+1 < K), the empty slots are masked.
     """
 
-    def __init__(self, k: int) -> None:
-        if k < 1:
-            raise ValueError(f"k must be >= 1, got {k}")
-        self.capacity = k
-
 
 @register_policy("memflow", summary="frame t and the previous frame (FIFO of one past frame)")
 class MemFlowSelector(LatestSelector):
@@ -193,11 +193,6 @@ class XMemSelector(BankSelector):
 
     needs_mass = True
     protect_first = True
-
-    def __init__(self, k: int) -> None:
-        if k < 1:
-            raise ValueError(f"k must be >= 1, got {k}")
-        self.capacity = k
 
     extra_frame_axes = {"usage_sum": 1, "reads": 1}
 
@@ -241,9 +236,7 @@ class RMemSelector(BankSelector):
     protect_first = True
 
     def __init__(self, k: int, *, ema: float = 0.8, ucb_c: float = 1.5, ucb_offset: float = 8.0) -> None:
-        if k < 1:
-            raise ValueError(f"k must be >= 1, got {k}")
-        self.capacity = k
+        super().__init__(k)
         self.ema = ema
         self.ucb_c = ucb_c
         self.ucb_offset = ucb_offset
