@@ -13,6 +13,9 @@ from typing import Any, Iterator
 
 NORMS = ("instance", "batch", "group", "none")
 CONTEXT_KINDS = ("split", "cnn", "convnext_v2_fpn")
+ENCODER_KINDS = ("cnn", "vda_fpn")
+VDA_TAPS = ("rn", "paths")  # the readings of ppmstereo/encoder/vda.py
+VDA_NORMALIZE = ("none", "imagenet")
 CORR_IMPLS = ("reg", "alt")
 CORR_POOLS = ("floor", "ceil")
 MASK_KINDS = ("convex2d", "convex3d")
@@ -44,6 +47,9 @@ INFERENCE_MODES = ("windowed", "streaming")
 
 #: config key -> allowed values (``[]`` = every entry of a list of dataset specs)
 CHOICES: dict[str, tuple[str, ...]] = {
+    "model.encoder.kind": ENCODER_KINDS,
+    "model.encoder.vda.taps": VDA_TAPS,
+    "model.encoder.vda.normalize": VDA_NORMALIZE,
     "model.encoder.norm": NORMS,
     "model.context.kind": CONTEXT_KINDS,
     "model.context.norm": NORMS,

@@ -29,9 +29,24 @@ from ppmstereo import choices
 
 
 @dataclass
-class EncoderConfig:
-    """Feature encoder (RAFT-style residual CNN, 1/4) and the SST block at 1/16."""
+class VDAConfig:
+    """Frozen Video Depth Anything Small of ``model.encoder.kind=vda_fpn`` (PPMStereo_VDA)."""
 
+    weights: Optional[str] = None  # local video_depth_anything_vits.pth (never downloaded); needed to train
+    taps: str = "rn"  # rn (reading A: layer1..4_rn) | paths (reading B: path_2..4, layer4_rn); docs/paper_vs_code.md
+    normalize: str = "none"  # none (the release: [-1, 1] images) | imagenet (upstream's own inference)
+
+
+@dataclass
+class EncoderConfig:
+    """Feature encoder (RAFT-style residual CNN, 1/4) and the SST block at 1/16.
+
+    ``kind=vda_fpn`` is PPMStereo_VDA's encoder (ppmstereo/encoder/vfm.py): its widths are fixed,
+    so ``stem_channels``, ``stage_channels`` and ``norm`` are not read and ``feature_dim`` must be 256.
+    """
+
+    kind: str = "cnn"  # cnn (DynamicStereo / PPMStereo) | vda_fpn (PPMStereo_VDA, frozen VDA-S features)
+    vda: VDAConfig = field(default_factory=VDAConfig)
     feature_dim: int = 256  # fnet output channels at 1/4
     stem_channels: int = 64  # conv7x7/s2 width
     stage_channels: List[int] = field(default_factory=lambda: [64, 96, 128])

@@ -32,6 +32,7 @@ from torch import Tensor, nn
 from ppmstereo.correlation import Correlation1D
 from ppmstereo.encoder import (
     CONTEXT_KINDS,
+    DecodedPyramid,
     ContextCNN,
     FeatureEncoder,
     FeaturePyramid,
@@ -101,8 +102,9 @@ class PPMStereo(nn.Module):
     """The full network; all parts are injected (build them with :func:`build_model`).
 
     Args:
-        feature_encoder: shared left/right encoder at 1/4 (hidden + context channels).
-        feature_pyramid: SST at 1/16 and the 1/8 fusion.
+        feature_encoder: shared left/right encoder at 1/4 (hidden + context channels), or one that
+            decodes all three levels itself (``multi_level``: PPMStereo_VDA's VFM encoder).
+        feature_pyramid: SST at 1/16 and the 1/8 fusion (:class:`DecodedPyramid`: the SST only).
         context_encoder: extra context encoder on the left view (raw maps [1/16, 1/8, 1/4]) averaged
             with the feature split, or None (DynamicStereo's plain split).
         correlation: 1-D correlation pyramid builder.
@@ -116,8 +118,8 @@ class PPMStereo(nn.Module):
     def __init__(
         self,
         *,
-        feature_encoder: FeatureEncoder,
-        feature_pyramid: FeaturePyramid,
+        feature_encoder: nn.Module,
+        feature_pyramid: nn.Module,
         context_encoder: Optional[nn.Module],
         correlation: Correlation1D,
         update_blocks: list[UpdateBlock],
@@ -203,7 +205,10 @@ class PPMStereo(nn.Module):
         l_img = (left.flatten(0, 1) / 255.0) * 2.0 - 1.0  # (B*T, 3, H, W) in [-1, 1], as released
         r_img = (right.flatten(0, 1) / 255.0) * 2.0 - 1.0
 
-        pyramid = self.feature_pyramid(*encode_pair(self.feature_encoder, l_img, r_img), t)
+        if getattr(self.feature_encoder, "multi_level", False):  # vda_fpn: the encoder decodes all levels
+            pyramid = self.feature_pyramid(self.feature_encoder(l_img, r_img, t), t)
+        else:
+            pyramid = self.feature_pyramid(*encode_pair(self.feature_encoder, l_img, r_img), t)
         extra = self.context_encoder(l_img) if self.context_encoder is not None else [None] * len(SCALES)
         steps = (n_iters // 2, n_iters // 2, n_iters)  # N/2 at 1/16, N/2 at 1/8, N at 1/4
         out = PPMStereoOutput(disparity=left.new_zeros(0), trace={} if trace else None)
@@ -318,6 +323,18 @@ class _ScaleResult:
             self.disparity, self.confidence = disp_v, conf_v
 
 
+def _build_feature_encoder(enc: Any) -> tuple[nn.Module, type]:
+    """The feature encoder of ``model.encoder.kind`` and the pyramid class that takes its output."""
+    kind = enc.get("kind", "cnn")
+    if kind == "cnn":
+        return FeatureEncoder(enc.feature_dim, enc.stem_channels, list(enc.stage_channels), enc.norm), FeaturePyramid
+    if kind == "vda_fpn":
+        from ppmstereo.encoder.vfm_build import build_vfm_encoder
+
+        return build_vfm_encoder(enc), DecodedPyramid
+    raise ValueError(f"model.encoder.kind must be one of ('cnn', 'vda_fpn'), got {kind!r}")
+
+
 def _build_context(cfg: Any, channels: int) -> Optional[nn.Module]:
     if cfg.kind not in CONTEXT_KINDS:
         raise ValueError(f"model.context.kind must be one of {CONTEXT_KINDS}, got {cfg.kind!r}")
@@ -370,7 +387,7 @@ def build_model(cfg: Any) -> PPMStereo:
         )
     if cfg.memory.policy != "none" and not upd.memory_input:
         raise ValueError(f"model.memory.policy={cfg.memory.policy!r} needs model.update.memory_input=true")
-    fnet = FeatureEncoder(enc.feature_dim, enc.stem_channels, list(enc.stage_channels), enc.norm)
+    fnet, pyramid_cls = _build_feature_encoder(enc)
     sst = SSTBlock(fnet.out_channels, enc.sst_depth, enc.sst_heads, enc.time_embed_frames, enc.sst_temporal)
     corr = Correlation1D(cfg.corr.levels, cfg.corr.radius, cfg.corr.impl, cfg.corr.pool)
     memories, blocks = [], []
@@ -383,7 +400,7 @@ def build_model(cfg: Any) -> PPMStereo:
         ))
     return PPMStereo(
         feature_encoder=fnet,
-        feature_pyramid=FeaturePyramid(sst),
+        feature_pyramid=pyramid_cls(sst),
         context_encoder=_build_context(cfg.context, enc.feature_dim),
         correlation=corr,
         update_blocks=blocks,

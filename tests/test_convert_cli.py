@@ -81,7 +81,7 @@ def test_cli_end_to_end_loads_strictly_everywhere(toy, capsys):
         assert torch.equal(value, toy["released"][f"net.{name}"]), name
     fresh = build_model(load_config(str(TINY)).model)
     assert load_pretrained(fresh, out) == {"missing": [], "unexpected": [], "mismatched": []}
-    assert set(ARCHS) == {"ppmstereo_official", "dynamicstereo"}  # the test arch was not registered
+    assert set(ARCHS) == {"ppmstereo_official", "dynamicstereo", "ppmstereo_vda"}  # the test arch was not registered
 
 
 def test_evaluator_builds_the_converted_checkpoint(toy):
@@ -138,7 +138,7 @@ def test_preset_that_does_not_build(toy, tmp_path):
 def test_unknown_arch():
     with pytest.raises(
         ConversionError,
-        match=r"unknown architecture 'nope'; known: \['dynamicstereo', 'ppmstereo_official'\]",
+        match=r"unknown architecture 'nope'; known: \['dynamicstereo', 'ppmstereo_official', 'ppmstereo_vda'\]",
     ):
         convert_checkpoint("nope", "x.pth", "y.pt")
 

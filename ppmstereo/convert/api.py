@@ -12,7 +12,6 @@ Steps, each failing with one line that names the file and the keys:
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Optional, Sequence, Union
@@ -31,7 +30,8 @@ from ppmstereo.convert.errors import ConversionError
 from ppmstereo.convert.manifest import MANIFESTS_DIR, Manifest, read_manifest
 from ppmstereo.convert.mapping import MappingSpec, convert_state_dict
 from ppmstereo.convert.released import read_released_state_dict
-from ppmstereo.convert.specs import dynamicstereo, ppmstereo_official
+from ppmstereo.convert.specs import dynamicstereo, ppmstereo_official, ppmstereo_vda
+from ppmstereo.hashing import sha256_of
 
 PathLike = Union[str, Path]
 
@@ -73,6 +73,7 @@ SETTINGS = {"sf": "SF", "dr_sf": "DR + SF"}
 ARCHS: dict[str, Architecture] = {
     "ppmstereo_official": _packaged("ppmstereo_official", ppmstereo_official.SPEC),
     "dynamicstereo": _packaged("dynamicstereo", dynamicstereo.SPEC),
+    "ppmstereo_vda": _packaged("ppmstereo_vda", ppmstereo_vda.SPEC),  # no published file; a user's own
 }
 
 
@@ -168,15 +169,6 @@ def conversion_record(
         "num_released_tensors": manifest.num_tensors,
         "dropped_unused": sorted(architecture.spec.unused_names),
     }
-
-
-def sha256_of(path: Path, chunk: int = 1 << 20) -> str:
-    """Hex SHA-256 of a file, read in chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(chunk), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _existing(preset: Path, arch: str) -> Path:

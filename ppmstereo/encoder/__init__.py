@@ -1,4 +1,4 @@
-"""Feature encoder (1/4), SST block (1/16), feature pyramid and context encoders."""
+"""Feature encoders (the CNN at 1/4; PPMStereo_VDA's VFM encoder), SST block (1/16), pyramids, context."""
 
 from ppmstereo.encoder.attention import LinearAttentionLayer, TemporalAttentionLayer, linear_attention
 from ppmstereo.encoder.context import CONTEXT_KINDS, ContextCNN, split_context
@@ -6,17 +6,20 @@ from ppmstereo.encoder.feature import FeatureEncoder, encode_pair
 from ppmstereo.encoder.position import interpolate_time, sine_position_encoding_2d
 from ppmstereo.encoder.residual import NORMS, ResidualBlock, make_norm
 from ppmstereo.encoder.sst import FeaturePyramid, SSTBlock
+from ppmstereo.encoder.vfm import DecodedPyramid, VFMFeatureEncoder
 
 __all__ = [
     "CONTEXT_KINDS",
     "NORMS",
     "ContextCNN",
+    "DecodedPyramid",
     "FeatureEncoder",
     "FeaturePyramid",
     "LinearAttentionLayer",
     "ResidualBlock",
     "SSTBlock",
     "TemporalAttentionLayer",
+    "VFMFeatureEncoder",
     "encode_pair",
     "interpolate_time",
     "linear_attention",

@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Optional
 
 import numpy as np
 import torch
+from torch import nn
 from omegaconf import OmegaConf
 
 from ppmstereo.checkpoint import load_state_dict_strict, save_checkpoint
@@ -114,6 +115,13 @@ def _restore_schedule(tr: "Trainer", saved: dict, step: int) -> None:
         tr.scheduler.step()  # sets the lr of step ``step`` on the new schedule
 
 
+def frozen_weight_sources(model: nn.Module) -> dict[str, dict[str, str]]:
+    """Module name -> {path, sha256} of the local file each frozen part was loaded from (any
+    module with a ``weights_source()`` method that returns one, e.g. the VFM encoder's VDA)."""
+    return {name: src for name, m in model.named_modules()
+            if callable(getattr(m, "weights_source", None)) and (src := m.weights_source())}
+
+
 def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:
     """Write ``step_XXXXXX.pt`` and ``last.pt`` (rank 0), prune to ``keep_last``; all ranks wait."""
     rng_states = gather_objects(capture_rng_state(), tr.info)
@@ -140,6 +148,7 @@ def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:
             "clips_read_per_rank": [c for c, _ in counts],
             "replaced_per_rank": [r for _, r in counts],
             "alpha_grad_signs": state.alpha_grad_signs,
+            "frozen_weights": frozen_weight_sources(tr.bare_model),
         }
         ckpt_dir = tr.checkpoint_dir
         # last.pt first: resume reads it, so a kill between the two writes loses nothing.
