@@ -158,3 +158,17 @@ def test_train_refuses_without_vda_weights_before_any_step(tmp_path):
     assert proc.returncode != 0
     assert "model.encoder.vda.weights" in proc.stderr + proc.stdout
     assert not list((tmp_path / "runs").rglob("*.pt"))  # no step, no checkpoint
+
+
+def test_vda_runs_in_fp32_under_bf16_autocast():
+    """As released: VDA outside the autocast region (fp32), the VFM decoder inside it (bf16)."""
+    enc = VFMFeatureEncoder(VideoDepthAnythingS()).eval()
+    images = torch.rand(4, 3, 64, 64) * 2 - 1  # 2 views x 2 frames
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        taps = enc.vda_taps(images, frames=2)
+        levels = enc(images[:2], images[2:], frames=2)
+    assert all(t.dtype == torch.float32 and not t.requires_grad for t in taps)
+    assert [tuple(t.shape[-2:]) for t in taps] == [(16, 16), (8, 8), (4, 4), (2, 2)]
+    assert levels[0][0].dtype == torch.bfloat16 and levels[2][0].shape == (2, 256, 16, 16)
+    fp32 = enc.vda_taps(images, frames=2)
+    assert all(torch.equal(a, b) for a, b in zip(taps, fp32))
