@@ -9,9 +9,10 @@ from __future__ import annotations
 from typing import Any, Mapping, Union
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
+from ppmstereo.config import with_updates
 from ppmstereo.checkpoint import PathLike, load_checkpoint, load_state_dict_strict, stored_config
 from ppmstereo.model import build_model
 from ppmstereo.state_dict import strip_wrapper_prefixes
@@ -30,10 +31,22 @@ def build_model_from_checkpoint(
     """
     payload = load_checkpoint(path)
     cfg = stored_config(payload, path)
-    model = build_model(cfg.model)
+    model = build_model(without_frozen_files(cfg).model)
     state = strip_wrapper_prefixes(payload["model"])
     load_state_dict_strict(model, state, f"checkpoint {path} (weights vs its own config)")
     return model.to(device).eval(), cfg
+
+
+#: keys naming a local file that initialises a frozen part; a checkpoint carries those tensors
+FROZEN_FILE_KEYS = ("model.context.weights", "model.encoder.vda.weights")
+
+
+def without_frozen_files(cfg: DictConfig) -> DictConfig:
+    """``cfg`` with every frozen part's weight file unset (:data:`FROZEN_FILE_KEYS`): a model
+    rebuilt from a checkpoint takes those tensors from it, so the file, which may not exist on
+    this machine, is not read again."""
+    present = {k: None for k in FROZEN_FILE_KEYS if OmegaConf.select(cfg, k) is not None}
+    return with_updates(cfg, present) if present else cfg
 
 
 NETWORK_NAMES = {"dynamicstereo": "DynamicStereo", "ppmstereo_official": "PPMStereo"}
@@ -62,4 +75,4 @@ def checkpoint_label(path: PathLike) -> str:
     return f"{network_name(payload.get('config', {}).get('model', {}))} (ours)"
 
 
-__all__ = ["NETWORK_NAMES", "build_model_from_checkpoint", "checkpoint_label", "network_name"]
+__all__ = ["FROZEN_FILE_KEYS", "NETWORK_NAMES", "build_model_from_checkpoint", "checkpoint_label", "network_name", "without_frozen_files"]

@@ -172,3 +172,25 @@ def test_vda_runs_in_fp32_under_bf16_autocast():
     assert levels[0][0].dtype == torch.bfloat16 and levels[2][0].shape == (2, 256, 16, 16)
     fp32 = enc.vda_taps(images, frames=2)
     assert all(torch.equal(a, b) for a, b in zip(taps, fp32))
+
+
+def test_checkpoint_rebuilds_without_the_vda_file(tmp_path):
+    """A checkpoint carries the frozen tensors: it loads where the VDA file it was trained with
+    is gone (as with the ConvNeXt file), with those tensors, not random ones."""
+    from ppmstereo.checkpoint import save_model_checkpoint
+    from ppmstereo.model_loading import build_model_from_checkpoint
+
+    torch.manual_seed(1)
+    path = tmp_path / "vda.pth"
+    torch.save(VideoDepthAnythingS().state_dict(), path)
+    cfg = load_config(PRESET, [f"model.encoder.vda.weights={path}", "model.context.kind=cnn",
+                               "model.context.base_channels=16", "model.encoder.sst_depth=1"])
+    model = build_model(cfg.model)
+    ckpt = save_model_checkpoint(tmp_path / "run.pt", model.state_dict(), cfg)
+    path.unlink()
+    with pytest.raises(FileNotFoundError, match=r"vda\.pth \(model\.encoder\.vda\.weights\)"):
+        build_model(cfg.model)  # building from the config alone needs the file
+    rebuilt, stored = build_model_from_checkpoint(ckpt)
+    assert stored.model.encoder.vda.weights == str(path)  # the record stays as trained
+    name = "feature_encoder.vda.head.projects.0.weight"
+    assert torch.equal(rebuilt.state_dict()[name], model.state_dict()[name])

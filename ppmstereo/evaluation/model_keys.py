@@ -25,7 +25,7 @@ from ppmstereo.errors import UserError
 REFUSED = {"test_iters": "evaluation uses eval.iters (e.g. eval.iters=20)"}
 #: keys that shape only the initialisation (the checkpoint's weights replace what they make)
 INIT_ONLY = ("memory.alpha_init", "memory.qk_init", "memory.qk_init_gain", "memory.pe_init_std",
-             "memory.v_init", "context.weights")
+             "memory.v_init", "context.weights", "encoder.vda.weights")
 #: keys read by training only
 TRAIN_ONLY = ("train_iters",)
 

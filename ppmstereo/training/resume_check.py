@@ -34,7 +34,7 @@ RESUMABLE_CHANGES: tuple[str, ...] = (
     "train.resume_mismatch", "train.batch_size", "train.accumulate_steps",
     "run.dir",
     "data.roots.*", "data.on_error", "data.max_replaced_fraction",
-    "model.test_iters", "model.context.weights",
+    "model.test_iters", "model.context.weights", "model.encoder.vda.weights",
     "eval.*", "checkpoint",
 )
 
