@@ -1,6 +1,8 @@
 """PPMStereo / DynamicStereo: the coarse-to-fine iterative cascade, as released (paper Fig. 2).
 
     images -> feature encoder (1/4) -> pyramid: 1/16 (avg-pool x4 + SST), 1/8, 1/4
+              [PPMStereo_VDA, model.encoder.kind=vda_fpn: the encoder decodes 1/16, 1/8, 1/4 itself
+               from a CNN and frozen Video Depth Anything taps; the SST at 1/16 only]
            -> context (net, inp) per scale: the left feature split [averaged with an extra encoder]
     for scale in 1/16 (N/2 iters), 1/8 (N/2), 1/4 (N):
         correlation pyramid; memory queries/keys from inp
@@ -29,6 +31,7 @@ import torch.nn.functional as F
 from torch.utils.checkpoint import checkpoint
 from torch import Tensor, nn
 
+from ppmstereo.choices import ENCODER_KINDS
 from ppmstereo.correlation import Correlation1D
 from ppmstereo.encoder import (
     CONTEXT_KINDS,
@@ -332,7 +335,7 @@ def _build_feature_encoder(enc: Any) -> tuple[nn.Module, type]:
         from ppmstereo.encoder.vfm_build import build_vfm_encoder
 
         return build_vfm_encoder(enc), DecodedPyramid
-    raise ValueError(f"model.encoder.kind must be one of ('cnn', 'vda_fpn'), got {kind!r}")
+    raise ValueError(f"model.encoder.kind must be one of {ENCODER_KINDS}, got {kind!r}")
 
 
 def _build_context(cfg: Any, channels: int) -> Optional[nn.Module]:
