@@ -23,8 +23,8 @@ JSON file (``--out``) is rewritten after each, with what is done so far:
 5. ``all_reduce``: with more than one GPU visible, an all-reduce of 256 MB across them (NCCL, one
    process per GPU) and its bus bandwidth; skipped otherwise, with the reason.
 
-The ConvNeXt of the PPMStereo presets is randomly initialised here (flagged in the JSON): the
-check measures memory and time, not accuracy. Exit status 0 when every step ran; the JSON says
+The ConvNeXt of the PPMStereo presets (and the VDA of ``ppmstereo_vda``) is randomly initialised
+here (flagged in the JSON): the check measures memory and time, not accuracy. Exit status 0 when every step ran; the JSON says
 which failed and why.
 """
 
@@ -132,7 +132,8 @@ def train_step(args: argparse.Namespace, device: torch.device) -> dict[str, Any]
     opt = build_optimizer(model, 3e-4)
     amp = "bf16" if device.type == "cuda" or args.cpu_bf16 else "none"
     out: dict[str, Any] = {"preset": args.preset, "amp": amp, "size": [args.frames, args.height, args.width],
-                           "iters": cfg.model.train_iters, "convnext_random_init": "convnext" in cfg.model.context.kind}
+                           "iters": cfg.model.train_iters, "convnext_random_init": "convnext" in cfg.model.context.kind,
+                           "vda_random_init": cfg.model.encoder.kind == "vda_fpn"}
 
     def step(batch: int) -> None:
         left = torch.rand(batch, args.frames, 3, args.height, args.width, device=device) * 255
