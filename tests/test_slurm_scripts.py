@@ -137,11 +137,14 @@ def test_no_progress_in_the_job_is_not_requeued(tmp_path):
     assert code == 3 and "scontrol" not in _calls(tmp_path) and "no step was saved in this job" in out, out
 
 
-def test_term_never_requeues(tmp_path):
+@pytest.mark.parametrize("delay", [0.5, 3.0])
+def test_term_never_requeues(tmp_path, delay):
     """TERM (scancel, preemption, the limit itself) reaches every process from slurmstepd; here
-    the stand-in gets it directly too, as it would."""
+    the stand-in gets it directly too, as it would. At 0.5 s it comes during the first status
+    call (train.py parsing the config), whose output is redirected: it is still logged, and no
+    training step is started."""
     proc = _start(tmp_path, "stop")
-    time.sleep(3)
+    time.sleep(delay)
     proc.send_signal(signal.SIGTERM)
     pids = subprocess.run(["pgrep", "-f", str(tmp_path / "bin" / "torchrun")], capture_output=True, text=True).stdout.split()
     for pid in pids:
@@ -149,3 +152,5 @@ def test_term_never_requeues(tmp_path):
     code, out = _finish(proc)
     assert code == 143 and "scontrol" not in _calls(tmp_path), out
     assert "SIGTERM: the job is ending (not requeued by this script)" in out
+    if delay < 1:  # the TERM came before the launch: no training step was started
+        assert "args" not in _calls(tmp_path) and "not starting the training step" in out, out

@@ -23,7 +23,10 @@ PPM_TORCHRUN_STOP=(--signals-to-handle "SIGTERM,SIGINT,SIGHUP,SIGQUIT,SIGUSR1"
 ppm_warned="${ppm_warned:-0}" ppm_terminated="${ppm_terminated:-0}" ppm_forwarded=0
 ppm_child="" ppm_forwarded_at=0 ppm_start_step=0
 
-ppm_log() { echo "[$(date '+%F %T')] job ${SLURM_JOB_ID:-?}: $*"; }
+# The job's output, kept as its own descriptor: a trap that runs while a command's output is
+# redirected (the first status call's > /dev/null) still logs to the job's output.
+exec {ppm_log_fd}>&1
+ppm_log() { echo "[$(date '+%F %T')] job ${SLURM_JOB_ID:-?}: $*" >&"$ppm_log_fd"; }
 
 # The repository is there and train.py accepts the arguments (a bad one fails the job here).
 ppm_check_repo() {
@@ -75,6 +78,10 @@ ppm_on_term() { ppm_log "SIGTERM: the job is ending (not requeued by this script
 ppm_launch() {
     local _state _steps _job _restart
     read -r _state ppm_start_step _steps _job _restart < <(ppm_status)
+    if (( ppm_terminated )); then  # TERM before the launch: the job is ending, start nothing
+        ppm_log "not starting the training step: the job got SIGTERM"
+        exit 143
+    fi
     ppm_log "starting at step $ppm_start_step (status $_state), restart ${SLURM_RESTART_COUNT:-0}: $*"
     "$@" &
     ppm_child=$!
