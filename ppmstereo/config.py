@@ -28,6 +28,10 @@ from ppmstereo import choices
 # --------------------------------------------------------------------------------------------
 
 
+#: keys naming a local file that initialises a frozen part; a checkpoint carries those tensors
+FROZEN_FILE_KEYS = ("model.context.weights", "model.encoder.vda.weights")
+
+
 @dataclass
 class VDAConfig:
     """Frozen Video Depth Anything Small of ``model.encoder.kind=vda_fpn`` (PPMStereo_VDA)."""

@@ -12,7 +12,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
-from ppmstereo.config import with_updates
+from ppmstereo.config import FROZEN_FILE_KEYS, with_updates
 from ppmstereo.checkpoint import PathLike, load_checkpoint, load_state_dict_strict, stored_config
 from ppmstereo.model import build_model
 from ppmstereo.state_dict import strip_wrapper_prefixes
@@ -35,10 +35,6 @@ def build_model_from_checkpoint(
     state = strip_wrapper_prefixes(payload["model"])
     load_state_dict_strict(model, state, f"checkpoint {path} (weights vs its own config)")
     return model.to(device).eval(), cfg
-
-
-#: keys naming a local file that initialises a frozen part; a checkpoint carries those tensors
-FROZEN_FILE_KEYS = ("model.context.weights", "model.encoder.vda.weights")
 
 
 def without_frozen_files(cfg: DictConfig) -> DictConfig:

@@ -19,13 +19,14 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from ppmstereo.config import plain, with_updates
+from ppmstereo.config import FROZEN_FILE_KEYS
 from ppmstereo.errors import UserError
 
 #: keys (relative to ``model``) refused at evaluation, with the reason
 REFUSED = {"test_iters": "evaluation uses eval.iters (e.g. eval.iters=20)"}
 #: keys that shape only the initialisation (the checkpoint's weights replace what they make)
 INIT_ONLY = ("memory.alpha_init", "memory.qk_init", "memory.qk_init_gain", "memory.pe_init_std",
-             "memory.v_init", "context.weights", "encoder.vda.weights")
+             "memory.v_init", *(k.removeprefix("model.") for k in FROZEN_FILE_KEYS))
 #: keys read by training only
 TRAIN_ONLY = ("train_iters",)
 

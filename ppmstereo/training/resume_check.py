@@ -17,6 +17,7 @@ from typing import Any, Optional
 
 from omegaconf import DictConfig, OmegaConf
 
+from ppmstereo.config import FROZEN_FILE_KEYS
 from ppmstereo.errors import UserError
 
 #: What may change between two jobs of one experiment (docs/cluster.md): the length of the run,
@@ -34,7 +35,7 @@ RESUMABLE_CHANGES: tuple[str, ...] = (
     "train.resume_mismatch", "train.batch_size", "train.accumulate_steps",
     "run.dir",
     "data.roots.*", "data.on_error", "data.max_replaced_fraction",
-    "model.test_iters", "model.context.weights", "model.encoder.vda.weights",
+    "model.test_iters", *FROZEN_FILE_KEYS,
     "eval.*", "checkpoint",
 )
 
