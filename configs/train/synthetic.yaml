@@ -14,16 +14,11 @@ run:
 # K = 5, 870 steps reached 1.269 / 8.90 (lr 3e-3: 1.432 / 10.37; loss.gamma 0.8: 1.273 / 8.92);
 # K = 3 at 960 steps 1.296 / 9.13 and, seed 1, 1.299 / 9.36. Earlier, at batch 2, lr 1e-3 and 3e-3
 # were behind 2e-3, and a step of batch 1 cost 0.6x one of batch 2. lr 2e-3 (not the paper's 3e-4).
-# clip_grad 10, not the recipes' 1.0: the gradient norm of these runs is 17-79 at every logged
-# step, so either bound clips every step, and then 10 acts as AdamW's eps / 10 (docs/results.md).
-# Two seeds' validation means: 1.264 / 9.23 / 0.738 (EPE / δ3px / TEPE) against 1.350 / 9.76 /
-# 0.751 at 1.0; 30 was behind both at seed 0.
 train:
   steps: 870
   batch_size: 1
   lr: 2.0e-3
   pct_start: 0.05
-  clip_grad: 10.0
   amp: none
   device: auto
   save_every: 150
