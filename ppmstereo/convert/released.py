@@ -67,15 +67,18 @@ def _find_state_dict(raw: Any, path: Path) -> dict[str, torch.Tensor]:
     return dict(raw)
 
 
-def strip_common_prefixes(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Remove ``module.`` / ``model.`` while every name starts with the same one of them."""
+def strip_common_prefixes(
+    state: Mapping[str, torch.Tensor], prefixes: tuple[str, ...] = RELEASE_PREFIXES
+) -> dict[str, torch.Tensor]:
+    """Remove a prefix of ``prefixes`` (``module.`` / ``model.``) while every name starts with the
+    same one of them and goes on after it."""
     names = list(state)
     depth = 0
     while True:
         prefix = next(
             (
                 p
-                for p in RELEASE_PREFIXES
+                for p in prefixes
                 if all(n.startswith(p, depth) and len(n) > depth + len(p) for n in names)
             ),
             None,

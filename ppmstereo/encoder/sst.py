@@ -67,6 +67,14 @@ class SSTBlock(nn.Module):
         x = x.transpose(3, 4).reshape(2, b, t, c, h, w)
         return x[0], x[1]
 
+    def on_frames(self, left: Tensor, right: Tensor, frames: int) -> tuple[Tensor, Tensor]:
+        """left, right: (B*T, C, h, w), T = ``frames`` -> the SST output in the same layout."""
+        n, c, h, w = left.shape
+        if n % frames:
+            raise ValueError(f"batch {n} is not a multiple of the frame count {frames}")
+        l, r = self(left.view(n // frames, frames, c, h, w), right.view(n // frames, frames, c, h, w))
+        return l.reshape(n, c, h, w), r.reshape(n, c, h, w)
+
 
 class FeaturePyramid(nn.Module):
     """1/4 features -> [1/16 (SST), 1/8, 1/4], each a (left, right) pair of (B*T, C, h, w).
@@ -82,11 +90,8 @@ class FeaturePyramid(nn.Module):
 
     def forward(self, left: Tensor, right: Tensor, frames: int) -> list[tuple[Tensor, Tensor]]:
         """left, right: (B*T, C, h, w) at 1/4; returns pairs coarse to fine (1/16, 1/8, 1/4)."""
-        n, c, h, w = left.shape
-        if n % frames:
-            raise ValueError(f"batch {n} is not a multiple of the frame count {frames}")
-        l16, r16 = (F.avg_pool2d(x, 4).view(n // frames, frames, c, h // 4, w // 4) for x in (left, right))
-        l16, r16 = (x.reshape(n, c, h // 4, w // 4) for x in self.sst(l16, r16))
+        h, w = left.shape[-2:]
+        l16, r16 = self.sst.on_frames(F.avg_pool2d(left, 4), F.avg_pool2d(right, 4), frames)
 
         def eighth(x4: Tensor, x16: Tensor) -> Tensor:
             up = F.interpolate(x16, size=(h // 2, w // 2), mode="bilinear", align_corners=True)

@@ -32,6 +32,15 @@ def sinusoid_table(frames: int, dim: int, device: Optional[torch.device | str] =
     return table
 
 
+def check_frames(frames: int, table: int = MAX_FRAMES) -> None:
+    """A clip longer than the frame-position table (``table`` rows) is a one-line error."""
+    if frames > table:
+        raise ValueError(
+            f"Video Depth Anything's temporal modules have a {table}-frame position table; got clips of "
+            f"T={frames} frames (set a shorter clip: eval.kernel_size, the data's sample length)"
+        )
+
+
 class FramePositions(nn.Module):
     """Adds the first F rows of the sinusoidal table to (N, F, C) sequences."""
 
@@ -41,11 +50,7 @@ class FramePositions(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         frames = x.shape[1]
-        if frames > self.pe.shape[1]:
-            raise ValueError(
-                f"Video Depth Anything's temporal modules have a {self.pe.shape[1]}-frame position table; "
-                f"got clips of {frames} frames (set a shorter clip: eval.kernel_size, the data's sample length)"
-            )
+        check_frames(frames, self.pe.shape[1])
         return x + self.pe[:, :frames].to(x.dtype)
 
 
@@ -142,4 +147,4 @@ class TemporalModule(nn.Module):
         return self.temporal_transformer(x, frames)
 
 
-__all__ = ["MAX_FRAMES", "TemporalModule", "sinusoid_table"]
+__all__ = ["MAX_FRAMES", "TemporalModule", "check_frames", "sinusoid_table"]

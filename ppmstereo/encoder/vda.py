@@ -34,7 +34,7 @@ from torch import Tensor, nn
 
 from ppmstereo.choices import VDA_NORMALIZE
 from ppmstereo.encoder.dpt_temporal import DPTTemporalHead
-from ppmstereo.encoder.temporal_module import MAX_FRAMES, sinusoid_table
+from ppmstereo.encoder.temporal_module import MAX_FRAMES, check_frames, sinusoid_table
 from ppmstereo.encoder.vit import PATCH, DinoViTS14
 
 BLOCKS = (2, 5, 8, 11)  # ViT-S blocks whose tokens feed the head
@@ -76,11 +76,7 @@ class VideoDepthAnythingS(nn.Module):
         if x.dim() != 5 or x.shape[2] != 3:
             raise ValueError(f"Video Depth Anything expects (B, T, 3, H, W), got {tuple(x.shape)}")
         b, t, _, h, w = x.shape
-        if t > MAX_FRAMES:
-            raise ValueError(
-                f"Video Depth Anything's temporal modules have a {MAX_FRAMES}-frame position table; got "
-                f"clips of T={t} frames (set a shorter clip: eval.kernel_size, the data's sample length)"
-            )
+        check_frames(t)  # before the ViT runs
         if h % PATCH or w % PATCH:
             raise ValueError(f"Video Depth Anything needs H and W multiples of {PATCH}, got {h}x{w}")
         tokens = self.pretrained.intermediate(x.flatten(0, 1), BLOCKS)

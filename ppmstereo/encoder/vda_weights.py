@@ -20,24 +20,13 @@ from typing import Mapping, Union
 import torch
 
 from ppmstereo.convert.errors import ConversionError
-from ppmstereo.convert.released import read_released_state_dict
+from ppmstereo.convert.released import read_released_state_dict, strip_common_prefixes
 from ppmstereo.encoder.vda import VideoDepthAnythingS
 from ppmstereo.hashing import sha256_of
 from ppmstereo.state_dict import compare_state_dict, describe_key_report
 
 WEIGHTS_KEY = "model.encoder.vda.weights"
 _PREFIXES = ("backbone.", "module.", "model.")
-
-
-def _strip(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Remove a prefix of ``_PREFIXES`` while every name carries the same one."""
-    state = dict(state)
-    while state:
-        prefix = next((p for p in _PREFIXES if all(k.startswith(p) for k in state)), None)
-        if prefix is None:
-            break
-        state = {k[len(prefix):]: v for k, v in state.items()}
-    return state
 
 
 def _guess(state: Mapping[str, torch.Tensor]) -> str:
@@ -61,7 +50,7 @@ def load_vda_weights(vda: VideoDepthAnythingS, path: Union[str, Path]) -> str:
     if not path.is_file():
         raise FileNotFoundError(f"Video Depth Anything weights not found: {path} ({WEIGHTS_KEY})")
     try:
-        state = _strip(read_released_state_dict(path))
+        state = strip_common_prefixes(read_released_state_dict(path), _PREFIXES)
     except ConversionError as exc:
         raise ValueError(f"{exc} ({WEIGHTS_KEY})") from None
     report = compare_state_dict(vda, state)

@@ -83,8 +83,8 @@ class VFMFeatureEncoder(nn.Module):
         self.decode_4x = _decode(c2 + TAP_CHANNELS + c2, c)
         self.out_channels = c
         self.stride = 4
-        for m in self.modules():  # the release's init (kaiming fan-out weights, default biases)
-            if isinstance(m, nn.Conv2d) and not any(m is v for v in self.vda.modules()):
+        for name, m in self.named_modules():  # the release's init (kaiming fan-out weights, default biases)
+            if isinstance(m, nn.Conv2d) and not name.startswith("vda."):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
 
     def frozen_weights_missing(self) -> Optional[str]:
@@ -140,11 +140,7 @@ class DecodedPyramid(nn.Module):
 
     def forward(self, levels: list[tuple[Tensor, Tensor]], frames: int) -> list[tuple[Tensor, Tensor]]:
         (l16, r16), eighth, quarter = levels
-        n, c, h, w = l16.shape
-        if n % frames:
-            raise ValueError(f"batch {n} is not a multiple of the frame count {frames}")
-        l16, r16 = self.sst(l16.view(n // frames, frames, c, h, w), r16.view(n // frames, frames, c, h, w))
-        return [(l16.reshape(n, c, h, w), r16.reshape(n, c, h, w)), eighth, quarter]
+        return [self.sst.on_frames(l16, r16, frames), eighth, quarter]
 
 
 __all__ = ["VFM_OUT_CHANNELS", "VFM_WIDTHS", "DecodedPyramid", "VFMFeatureEncoder"]
