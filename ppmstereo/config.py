@@ -285,6 +285,9 @@ class TrainConfig:
     eps: float = 1e-8
     pct_start: float = 0.01  # one-cycle warm-up fraction
     clip_grad: float = 1.0
+    # moving average of the weights, avg <- d * avg + (1 - d) * w per step (ours; 0 = off, as in
+    # the paper's recipes); validation, evaluate.py and the demo then use it (ppmstereo/weight_average.py)
+    ema_decay: float = 0.0
     amp: str = "none"  # none | bf16 | fp16 (with a grad scaler)
     tf32: bool = False  # CUDA: fp32 matmuls in TF32 (the release sets matmul precision "high")
     compile: bool = False
@@ -342,6 +345,7 @@ class EvalConfig:
     sgbm_block_size: int = 5
     name: Optional[str] = None  # preset name for the output dir; default: the test dataset names
     baselines: bool = True  # method=model: also run sgbm, sgbm_plain for the comparison table
+    use_ema: bool = True  # a checkpoint with a weight average (train.ema_decay) is scored with it
     inference: str = "windowed"  # windowed (docs/protocol.md) | streaming (carry memory across windows)
     save_predictions: bool = False  # write predictions/<sequence>.npy (always for data without GT)
     memory_stats: bool = True  # windowed: record alpha, attention entropy, share, picks (result_eval.json)

@@ -13,18 +13,21 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from ppmstereo.config import FROZEN_FILE_KEYS, with_updates
-from ppmstereo.checkpoint import PathLike, load_checkpoint, load_state_dict_strict, stored_config
+from ppmstereo.checkpoint import CheckpointError, PathLike, load_checkpoint, load_state_dict_strict, stored_config
 from ppmstereo.model import build_model
 from ppmstereo.state_dict import strip_wrapper_prefixes
+from ppmstereo.weight_average import PAYLOAD_KEY, model_state
 
 
 def build_model_from_checkpoint(
-    path: PathLike, device: Union[str, torch.device] = "cpu"
+    path: PathLike, device: Union[str, torch.device] = "cpu", use_average: bool = True
 ) -> tuple[nn.Module, DictConfig]:
     """Rebuild the model from the resolved config stored in the checkpoint, load its weights.
 
     Works for training checkpoints and converted released weights alike. Weights are loaded
     strictly: any missing, unexpected or mis-shaped tensor is a one-line :class:`CheckpointError`.
+    A training checkpoint with a weight average (``train.ema_decay``) loads the average unless
+    ``use_average`` is false (:func:`ppmstereo.weight_average.model_state`).
 
     Returns:
         The model on ``device`` in eval mode, and the stored (resolved, read-only) config.
@@ -32,7 +35,10 @@ def build_model_from_checkpoint(
     payload = load_checkpoint(path)
     cfg = stored_config(payload, path)
     model = build_model(without_frozen_files(cfg).model)
-    state = strip_wrapper_prefixes(payload["model"])
+    try:
+        state = strip_wrapper_prefixes(model_state(payload, use_average))
+    except ValueError as exc:
+        raise CheckpointError(f"checkpoint {path}: {exc}") from None
     load_state_dict_strict(model, state, f"checkpoint {path} (weights vs its own config)")
     return model.to(device).eval(), cfg
 
@@ -59,16 +65,18 @@ def network_name(model_cfg: Mapping[str, Any]) -> str:
     return "PPMStereo"
 
 
-def checkpoint_label(path: PathLike) -> str:
+def checkpoint_label(path: PathLike, use_average: bool = True) -> str:
     """A table label for the model in a checkpoint: ``PPMStereo (released weights, DR + SF)`` for
     a converted release (its ``converted_from`` record; the training setting when recorded), ``DynamicStereo (ours)`` / ``PPMStereo
-    (ours)`` for a trained one (its stored config; older files have nothing else)."""
+    (ours)`` for a trained one (its stored config; older files have nothing else), ``..., weight
+    average)`` when its moving average is what :func:`build_model_from_checkpoint` loads."""
     payload = load_checkpoint(path, mmap=True)  # the config and records only: the weights stay on disk
     origin = payload.get("converted_from")
     if isinstance(origin, dict) and origin.get("arch") in NETWORK_NAMES:
         setting = f", {origin['setting']}" if origin.get("setting") else ""
         return f"{NETWORK_NAMES[origin['arch']]} (released weights{setting})"
-    return f"{network_name(payload.get('config', {}).get('model', {}))} (ours)"
+    average = ", weight average" if use_average and payload.get(PAYLOAD_KEY) else ""
+    return f"{network_name(payload.get('config', {}).get('model', {}))} (ours{average})"
 
 
 __all__ = ["FROZEN_FILE_KEYS", "NETWORK_NAMES", "build_model_from_checkpoint", "checkpoint_label", "network_name", "without_frozen_files"]

@@ -37,6 +37,7 @@ ARGS = [
     "train.log_every=1",
     "train.image_every=0",
     "train.device=cpu",
+    "train.ema_decay=0.5",  # the weight average resumes too (tests/test_weight_average.py: the rest)
 ]
 
 
@@ -72,6 +73,10 @@ def _assert_same_run(a: dict, b: dict) -> None:
     assert not differ, f"weights differ after resume: {differ[:5]}"
     for state_a, state_b in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
         assert all(torch.equal(state_a[k], state_b[k]) for k in state_a)
+    avg_a, avg_b = a["weight_average"], b["weight_average"]
+    assert avg_a["updates"] == avg_b["updates"] == STEPS
+    differ = [k for k in avg_a["weights"] if not torch.equal(avg_a["weights"][k], avg_b["weights"][k])]
+    assert not differ, f"weight averages differ after resume: {differ[:5]}"
 
 
 def test_sigterm_saves_at_the_next_step_and_resumes_bit_identical(tmp_path, straight):
@@ -109,6 +114,6 @@ def test_sigkill_and_resume_is_bit_identical(tmp_path, straight):
 
     _run(cmd)  # the same command again: resumes from last.pt
     log = (tmp_path / "killed" / "train.log").read_text()
-    assert f"resumed from" in log and f"at step {killed_at}" in log
+    assert "resumed from" in log and f"at step {killed_at}" in log
 
     _assert_same_run(straight, load_checkpoint(tmp_path / "killed" / "checkpoints" / "last.pt"))

@@ -88,7 +88,7 @@ def load_evaluated_model(cfg: DictConfig, device: torch.device, checkpoint: Path
     from ppmstereo.evaluation.model_keys import apply_model_keys
     from ppmstereo.model_loading import build_model_from_checkpoint
 
-    model, stored = build_model_from_checkpoint(checkpoint, device)
+    model, stored = build_model_from_checkpoint(checkpoint, device, use_average=cfg.eval.use_ema)
     return apply_model_keys(model, stored, cfg, model_keys, checkpoint, device)
 
 
@@ -530,7 +530,7 @@ def summarize(
     memory = _memory_aggregate(results)
     return {
         "method": ev.method,
-        "label": _label(ev.method, checkpoint),
+        "label": _label(ev.method, checkpoint, ev.use_ema),
         "preset": _preset_name(cfg),
         "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "sequences": [r.to_json() for r in results],
@@ -580,12 +580,12 @@ def counts_line(summary: dict[str, Any]) -> str:
     return text + "."
 
 
-def _label(method: str, checkpoint: Optional[Path]) -> str:
+def _label(method: str, checkpoint: Optional[Path], use_average: bool = True) -> str:
     """The row label: the model's network and where its weights come from, or the baseline's name."""
     if method == "model" and checkpoint is not None:
         from ppmstereo.model_loading import checkpoint_label
 
-        return checkpoint_label(checkpoint)
+        return checkpoint_label(checkpoint, use_average)
     return METHOD_LABELS.get(method, method)
 
 

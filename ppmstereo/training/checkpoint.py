@@ -19,6 +19,7 @@ Payload keys written by the training loop, besides ``format``/``version``/``conf
     nonfinite_grad_total                those of them whose loss was finite but gradient was not
     amp_skipped_total                   steps the fp16 grad scaler skipped (not counted above)
     validated_step                      the last step whose validation finished
+    weight_average                      train.ema_decay's average (ppmstereo/weight_average.py) or None
 """
 
 from __future__ import annotations
@@ -149,6 +150,7 @@ def save_training_checkpoint(tr: "Trainer", state: TrainState) -> None:
             "replaced_per_rank": [r for _, r in counts],
             "alpha_grad_signs": state.alpha_grad_signs,
             "frozen_weights": frozen_weight_sources(tr.bare_model),
+            "weight_average": tr.average.state_dict() if tr.average is not None else None,
         }
         ckpt_dir = tr.checkpoint_dir
         # last.pt first: resume reads it, so a kill between the two writes loses nothing.

@@ -33,6 +33,7 @@ from ppmstereo.errors import UserError
 from ppmstereo.run_status import read_status, write_status
 from ppmstereo.runtime import autocast, computes_on_cpu, flush_denormals, set_tf32
 from ppmstereo.training.alpha_signs import count_alpha_signs
+from ppmstereo.training.averaging import restore_average, start_average
 from ppmstereo.training.checkpoint import TrainState, restore_training_state, save_training_checkpoint
 from ppmstereo.training.distributed import (
     DistInfo,
@@ -58,6 +59,7 @@ from ppmstereo.training.seeded_dataset import SeededDataset
 from ppmstereo.training.signals import StopRequest, TrainingStopped
 from ppmstereo.training.step_log import is_log_step, log_images, log_memory, log_step, stats_states
 from ppmstereo.training.validation import run_validation, validation_due
+from ppmstereo.weight_average import WeightAverage
 
 
 class TrainingDiverged(UserError):
@@ -83,6 +85,7 @@ class Trainer:
     meter: dict = field(default_factory=dict)
     last_logged: dict = field(default_factory=dict)  # the progress bar's loss, from the last logging step
     stop: Optional[StopRequest] = None  # stop signals (SIGTERM, SIGUSR1) seen by this process
+    average: Optional[WeightAverage] = None  # train.ema_decay > 0: set once the weights are loaded
 
     @property
     def bare_model(self) -> nn.Module:
@@ -189,9 +192,12 @@ def restore_or_init(tr: Trainer) -> TrainState:
     last = tr.checkpoint_dir / "last.pt"
     if last.is_file():
         payload = load_checkpoint(last, map_location="cpu")
-        return restore_training_state(tr, payload, last)
+        state = restore_training_state(tr, payload, last)
+        tr.average = restore_average(tr, payload, last)
+        return state
     if not tr.cfg.train.init_weights:
         check_frozen_weights(tr.bare_model)  # (a checkpoint in init_weights fills every frozen part)
+        tr.average = start_average(tr)
         return TrainState()
     report = load_pretrained(
         tr.bare_model, tr.cfg.train.init_weights,
@@ -203,6 +209,7 @@ def restore_or_init(tr: Trainer) -> TrainState:
         f"{len(report['missing'])} missing keys {report['missing'][:10]}, "
         f"{len(report['unexpected'])} unexpected keys {report['unexpected'][:10]}"
     )
+    tr.average = start_average(tr)
     return TrainState()
 
 
@@ -335,6 +342,8 @@ def train_one_epoch(tr: Trainer, state: TrainState) -> None:
         batch = batches[-1]
         if applied:  # gradients of this step are still there (all-reduced under DDP)
             count_alpha_signs(tr.bare_model, state.alpha_grad_signs)
+            if tr.average is not None:
+                tr.average.update(tr.bare_model)
         _step_schedule(tr, applied)
         state.step += 1
         state.index += 1
@@ -451,7 +460,10 @@ def stop_at_boundary(tr: Trainer, state: TrainState, saved: bool, during: str = 
 def validate_and_record(tr: Trainer, state: TrainState) -> None:
     """Validate ``state.step``, whose checkpoint is on disk already; a stop during it ends the run
     (:class:`TrainingStopped`) with the step still to validate."""
-    if not run_validation(tr, state.step, should_stop=lambda: stop_requested(tr)):
+    weights = tr.average.swapped_in(tr.bare_model) if tr.average is not None else contextlib.nullcontext()
+    with weights:  # the weights evaluate.py will score
+        finished = run_validation(tr, state.step, should_stop=lambda: stop_requested(tr))
+    if not finished:
         stop_at_boundary(tr, state, saved=True, during=" (during its validation)")
     state.validated_step = state.step
 
