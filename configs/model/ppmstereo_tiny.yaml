@@ -1,4 +1,4 @@
-# A small PPMStereo that trains on a 2-core CPU in minutes (64x128 clips of 5 frames): the same
+# A small PPMStereo that trains on a 2-core CPU in minutes (64x128 clips of a few frames): the same
 # modules as the paper preset at smaller widths and kernels, with a trainable CNN as the extra
 # context encoder (ConvNeXt is for the released sizes), and the sign-keeping hand-off between scales.
 base: [ppmstereo.yaml]
