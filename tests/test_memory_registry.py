@@ -108,7 +108,8 @@ def test_a_stored_version_2_config_migrates_and_its_checkpoint_loads(tmp_path):
             "model.memory.policy=rmem", "model.memory.options.rmem.ucb_c=2.5", "model.memory.options.rmem.usage_ema=0.6",
             "model.memory.options.ppm.similarity=official", "model.memory.options.ppm.pick=false",
             "model.memory.options.random.seed=3", "train.steps=1",
-            "model.train_iters=4", "model.test_iters=8", "train.val_every=450"])  # the recipe of then
+            "model.train_iters=4", "model.test_iters=8", "train.val_every=450",
+            "data.synthetic.num_frames=5"])  # the recipe of then
     changes = config_changes(old, today, 1, 1)
     assert not changes.refused and not changes.allowed, changes.describe()
 
