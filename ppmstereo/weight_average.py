@@ -104,12 +104,4 @@ def model_state(payload: Mapping[str, Any], use_average: bool = True) -> dict[st
     return state
 
 
-def describe(payload: Mapping[str, Any], use_average: bool = True) -> str:
-    """Which weights :func:`model_state` returns, in words (for logs and result files)."""
-    average = payload.get(PAYLOAD_KEY)
-    if average and use_average:
-        return f"moving average (decay {average['decay']}, {average['updates']} updates)"
-    return "raw weights" + (" (eval.use_ema=false)" if average else "")
-
-
-__all__ = ["PAYLOAD_KEY", "WeightAverage", "averaged_names", "describe", "model_state"]
+__all__ = ["PAYLOAD_KEY", "WeightAverage", "averaged_names", "model_state"]

@@ -18,8 +18,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
-from ppmstereo.config import plain, with_updates
-from ppmstereo.config import FROZEN_FILE_KEYS
+from ppmstereo.config import FROZEN_FILE_KEYS, plain, with_updates
 from ppmstereo.errors import UserError
 
 #: keys (relative to ``model``) refused at evaluation, with the reason

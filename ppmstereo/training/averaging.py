@@ -21,9 +21,10 @@ def start_average(tr: "Trainer") -> Optional[WeightAverage]:
     decay = float(tr.cfg.train.ema_decay)
     if decay == 0.0:
         return None
-    if not 0.0 < decay < 1.0:
-        raise UserError(f"train.ema_decay must be 0 (off) or in (0, 1), got {decay}")
-    return WeightAverage(tr.bare_model, decay)
+    try:
+        return WeightAverage(tr.bare_model, decay)
+    except ValueError as exc:  # the decay's range, checked where the average is made
+        raise UserError(str(exc)) from None
 
 
 def restore_average(tr: "Trainer", payload: Mapping[str, Any], path: Path) -> Optional[WeightAverage]:
