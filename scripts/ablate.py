@@ -56,7 +56,7 @@ from ppmstereo.runtime import resolve_device
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_BASE = REPO / "configs" / "train" / "synthetic.yaml"
-DEFAULT_EVAL = REPO / "configs" / "eval" / "synthetic.yaml"
+DEFAULT_EVAL = REPO / "configs" / "eval" / "synthetic_protocol.yaml"  # the paper's 20-frame windows
 
 # (column, metric key, format) in the paper's order; EPE added as the guard against TEPE alone.
 METRIC_COLUMNS = (

@@ -20,7 +20,7 @@ def test_data_config_is_merged_after_the_eval_preset(ablate, tmp_path):
     data.write_text("data:\n  synthetic:\n    eval_frames: 11\n    degraded_prob: 0.5\n")
     cfg = ablate.compose_config(
         ROOT / "configs" / "ablation" / "buffer_ppm.yaml", base=ROOT / "configs" / "train" / "synthetic.yaml",
-        eval_config=ROOT / "configs" / "eval" / "synthetic.yaml", out_dir=tmp_path, steps=3,
+        eval_config=ROOT / "configs" / "eval" / "synthetic_protocol.yaml", out_dir=tmp_path, steps=3,
         data_config=data, extra=["train.seed=2"], name="buffer_ppm_seed2",
     )
     # the eval preset re-includes the default data config; the ablation's data still wins

@@ -12,6 +12,7 @@ from omegaconf import OmegaConf
 
 from ppmstereo.cli import UserError, run_cli
 from ppmstereo.config import load_config
+from ppmstereo.evaluation.inference import window_plan
 from ppmstereo.evaluation.evaluator import run_evaluation
 from ppmstereo.runtime import newest_checkpoint as find_latest_checkpoint
 from ppmstereo.evaluation.sgbm import SGBMBaseline, fill_row_holes
@@ -272,11 +273,11 @@ def test_sintel_left_right_size_mismatch_is_one_line_error(tmp_path, capsys):
     assert "market_2" in err
 
 
-@pytest.mark.parametrize("name", ["synthetic", "sintel_clean", "sintel_final", "dynamic_replica_test"])
+@pytest.mark.parametrize("name", ["synthetic_protocol", "sintel_clean", "sintel_final", "dynamic_replica_test"])
 def test_eval_presets_follow_the_protocol(name):
     cfg = load_config(str(ROOT / "configs" / "eval" / f"{name}.yaml"))
-    assert cfg.eval.name == name and cfg.eval.kernel_size == 20
-    if name == "synthetic":  # the tiny preset's own N (it scored best at the N it trains with)
+    assert cfg.eval.name == name.removesuffix("_protocol") and cfg.eval.kernel_size == 20
+    if name == "synthetic_protocol":  # the tiny preset's own N (it scored best at the N it trains with)
         tiny = load_config(str(ROOT / "configs" / "model" / "ppmstereo_tiny.yaml")).model
         assert cfg.eval.iters == tiny.test_iters == tiny.train_iters
     else:
@@ -287,6 +288,21 @@ def test_eval_presets_follow_the_protocol(name):
         assert spec.name == "sintel" and list(spec.passes) == [name.split("_")[1]]
     if name == "dynamic_replica_test":
         assert spec.split == "test" and spec.first_n_frames == 150
+
+
+def test_the_quick_start_tests_in_windows_of_its_training_clip():
+    """configs/eval/synthetic.yaml (evaluate.py's default) slides a window of the default's
+    training clip length one frame at a time; otherwise it is the protocol preset."""
+    quick = load_config(str(ROOT / "configs" / "eval" / "synthetic.yaml"))
+    protocol = load_config(str(ROOT / "configs" / "eval" / "synthetic_protocol.yaml"))
+    trained = load_config(str(ROOT / "configs" / "train" / "synthetic.yaml"))
+    assert quick.eval.kernel_size == trained.data.synthetic.num_frames == 4 and quick.eval.stride == 1
+    assert quick.data.test == protocol.data.test and quick.eval.iters == protocol.eval.iters
+    plan = window_plan(trained.data.synthetic.eval_frames, quick.eval.kernel_size, quick.eval.stride)
+    kept = [w.keep_end - w.keep_start for w in plan]
+    assert sum(kept) == 24 and kept[1:-1] == [1] * (len(plan) - 2)
+    # each middle window keeps one frame, with 1 frame before it and 2 after it
+    assert all((w.keep_start - w.start, w.end - w.keep_end) == (1, 2) for w in plan[1:-1])
 
 
 def test_errors_keep_their_help_and_name_their_source(tmp_path, capsys):

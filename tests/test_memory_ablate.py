@@ -18,7 +18,7 @@ def test_compose_merges_base_ablation_eval_and_overrides(ablate, tmp_path):
     cfg = ablate.compose_config(
         ROOT / "configs" / "ablation" / "k3.yaml",
         base=ROOT / "configs" / "train" / "synthetic.yaml",
-        eval_config=ROOT / "configs" / "eval" / "synthetic.yaml",
+        eval_config=ROOT / "configs" / "eval" / "synthetic_protocol.yaml",
         out_dir=tmp_path,
         steps=7,
         overrides=["train.batch_size=1", "model.memory.options.random.seed=4"],
