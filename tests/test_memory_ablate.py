@@ -28,6 +28,9 @@ def test_compose_merges_base_ablation_eval_and_overrides(ablate, tmp_path):
     assert cfg.train.steps == 7 and cfg.train.batch_size == 1
     assert cfg.run.name == "k3" and cfg.run.dir == str(tmp_path)
     assert cfg.data.test[0].split == "test" and cfg.eval.baselines is False
+    # the memory ablations evaluate in the paper's windows (20, stride 10), by default too
+    assert ablate.DEFAULT_EVAL.name == "synthetic_protocol.yaml"
+    assert (cfg.eval.kernel_size, cfg.eval.stride) == (20, None)
 
 
 def test_table_in_paper_format(ablate):
