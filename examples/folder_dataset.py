@@ -6,9 +6,8 @@ Directory tree (``root`` = ``data.roots.stereo_folders``)::
     <root>/<sequence>/right/<frame>.png
     <root>/<sequence>/disparity/<frame>.pfm     (left-view disparity, px; non-finite = invalid)
 
-    import folder_dataset                               # registers "stereo_folders" (docs/architecture.md)
-    cfg = load_config("configs/train/synthetic.yaml", ["data.roots.stereo_folders=/data/mine",
-                      "data.train=[{name: stereo_folders, split: train, sample_len: 5}]"])
+    python train.py imports=[examples/folder_dataset.py] data.roots.stereo_folders=/data/mine
+        "data.train=[{name: stereo_folders, split: train, sample_len: 5}]"      (one command; docs/architecture.md)
 
 ``data.roots`` is an open mapping, so the root needs no schema edit; the spec's common fields
 (``split``, ``sample_len``, ``first_n_frames``, ``sequences``, ``repeat``) apply as for every dataset.
@@ -25,7 +24,7 @@ from ppmstereo.data import Clip, DatasetFormatError, StereoVideoDataset, dataset
 from ppmstereo.data.base import Augmentor, require_dir
 from ppmstereo.data.sceneflow import frame_windows
 
-LAYOUT = __doc__.split("::", 1)[1].split("    import", 1)[0].rstrip()
+LAYOUT = __doc__.split("::", 1)[1].split("    python", 1)[0].rstrip()
 
 
 class StereoFolders(StereoVideoDataset):
@@ -58,7 +57,7 @@ class StereoFolders(StereoVideoDataset):
         return np.where(valid, disparity, 0.0).astype(np.float32), valid
 
 
-@register_dataset("stereo_folders")
+@register_dataset("stereo_folders", summary="stereo videos as folders of PNG frames with PFM disparity")
 def stereo_folders(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> StereoFolders:
     return StereoFolders(dataset_root(data_cfg, "stereo_folders"), split=spec.split, sample_len=spec.sample_len,
                          first_n_frames=spec.first_n_frames, sequences=list(spec.sequences), augmentor=augmentor,

@@ -1,11 +1,11 @@
 """A memory policy of your own in one file: ``lru``, a bank of K frames that evicts the frame whose
 last read is the oldest (least recently used), with one hyperparameter.
 
-    import lru_policy                                   # registers "lru" (docs/architecture.md)
-    cfg = load_config("configs/train/synthetic.yaml", ["model.memory.policy=lru"])
+    python train.py imports=[examples/lru_policy.py] model.memory.policy=lru      (docs/architecture.md)
+    python evaluate.py imports=[examples/lru_policy.py] checkpoint=runs/default/checkpoints/last.pt
 
 Nothing else changes: the config check, the builder, the read-out and ``scripts/gpu_check.py``
-read the registry; the options live under ``model.memory.options.lru``.
+read the catalog; the options live under ``model.memory.options.lru``.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ from typing import Any, Optional, Sequence
 import torch
 from torch import Tensor, nn
 
-from ppmstereo.choices import CONF_GAMMA_MODES, GAMMA_MODES, CONF_TARGETS, POOLINGS  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import CONF_GAMMA_MODES, GAMMA_MODES, CONF_TARGETS, POOLINGS  # noqa: E402,F401  (one table of every config choice)
 
 
 def valid_mask(

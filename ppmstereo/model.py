@@ -31,20 +31,11 @@ import torch.nn.functional as F
 from torch.utils.checkpoint import checkpoint
 from torch import Tensor, nn
 
-from ppmstereo.choices import ENCODER_KINDS
 from ppmstereo.correlation import Correlation1D
-from ppmstereo.encoder import (
-    CONTEXT_KINDS,
-    DecodedPyramid,
-    ContextCNN,
-    FeatureEncoder,
-    FeaturePyramid,
-    SSTBlock,
-    encode_pair,
-    split_context,
-)
+from ppmstereo.encoder import SSTBlock, encode_pair, split_context
 from ppmstereo.memory import MemoryReadout, MemoryState, build_memory
 from ppmstereo.memory.stats import PROBE_QUERIES
+from ppmstereo.spec import catalog
 from ppmstereo.update import (
     ConfidenceHead,
     ConvexMask,
@@ -102,7 +93,7 @@ def _upsample_like(x: Tensor, size: tuple[int, int]) -> Tensor:
 
 
 class PPMStereo(nn.Module):
-    """The full network; all parts are injected (build them with :func:`build_model`).
+    """The full network; all parts are injected (build them with :func:`build_ppmstereo`).
 
     Args:
         feature_encoder: shared left/right encoder at 1/4 (hidden + context channels), or one that
@@ -326,28 +317,10 @@ class _ScaleResult:
             self.disparity, self.confidence = disp_v, conf_v
 
 
-def _build_feature_encoder(enc: Any) -> tuple[nn.Module, type]:
-    """The feature encoder of ``model.encoder.kind`` and the pyramid class that takes its output."""
-    kind = enc.get("kind", "cnn")
-    if kind == "cnn":
-        return FeatureEncoder(enc.feature_dim, enc.stem_channels, list(enc.stage_channels), enc.norm), FeaturePyramid
-    if kind == "vda_fpn":
-        from ppmstereo.encoder.vfm_build import build_vfm_encoder
-
-        return build_vfm_encoder(enc), DecodedPyramid
-    raise ValueError(f"model.encoder.kind must be one of {ENCODER_KINDS}, got {kind!r}")
-
-
 def _build_context(cfg: Any, channels: int) -> Optional[nn.Module]:
-    if cfg.kind not in CONTEXT_KINDS:
-        raise ValueError(f"model.context.kind must be one of {CONTEXT_KINDS}, got {cfg.kind!r}")
-    if cfg.kind == "cnn":
-        return ContextCNN(channels, cfg.base_channels, cfg.norm)
-    if cfg.kind == "convnext_v2_fpn":
-        from ppmstereo.encoder.convnext import build_convnext_context
-
-        return build_convnext_context(cfg.weights, channels)
-    return None
+    """The extra context encoder of ``model.context.kind`` (a catalog entry), or None (``split``)."""
+    factory = catalog.load("context", cfg.kind)
+    return None if factory is None else factory(cfg, channels)
 
 
 def _build_update_block(upd: Any, *, corr_channels: int, hidden_dim: int, context_dim: int,
@@ -380,8 +353,9 @@ def _build_memory_apart(mcfg: Any, scale: int, **kwargs: Any) -> MemoryReadout:
         return build_memory(mcfg, **kwargs)
 
 
-def build_model(cfg: Any) -> PPMStereo:
-    """Build :class:`PPMStereo` from the ``model`` section of a config (``load_config(...).model``)."""
+def build_ppmstereo(cfg: Any) -> PPMStereo:
+    """``model.network=ppmstereo`` (a catalog entry): :class:`PPMStereo` from the ``model`` section
+    of a checked config; ``ppmstereo.networks.build_model`` calls it."""
     enc, upd = cfg.encoder, cfg["update"]  # attribute access would hit DictConfig.update
     if enc.feature_dim != cfg.hidden_dim + cfg.context_dim:
         raise ValueError(
@@ -390,7 +364,7 @@ def build_model(cfg: Any) -> PPMStereo:
         )
     if cfg.memory.policy != "none" and not upd.memory_input:
         raise ValueError(f"model.memory.policy={cfg.memory.policy!r} needs model.update.memory_input=true")
-    fnet, pyramid_cls = _build_feature_encoder(enc)
+    fnet, pyramid_cls = catalog.load("encoder", enc.kind)(enc)  # the encoder and the pyramid it feeds
     sst = SSTBlock(fnet.out_channels, enc.sst_depth, enc.sst_heads, enc.time_embed_frames, enc.sst_temporal)
     corr = Correlation1D(cfg.corr.levels, cfg.corr.radius, cfg.corr.impl, cfg.corr.pool)
     memories, blocks = [], []
@@ -415,4 +389,4 @@ def build_model(cfg: Any) -> PPMStereo:
     )
 
 
-__all__ = ["DIVISOR", "HANDOFF_SIGNS", "SCALES", "SCALE_NAMES", "PPMStereo", "PPMStereoOutput", "build_model"]
+__all__ = ["DIVISOR", "HANDOFF_SIGNS", "SCALES", "SCALE_NAMES", "PPMStereo", "PPMStereoOutput", "build_ppmstereo"]

@@ -14,8 +14,9 @@ from torch import nn
 
 from ppmstereo.config import FROZEN_FILE_KEYS, with_updates
 from ppmstereo.checkpoint import CheckpointError, PathLike, load_checkpoint, load_state_dict_strict, stored_config
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 from ppmstereo.state_dict import strip_wrapper_prefixes
+from ppmstereo.spec import catalog
 from ppmstereo.weight_average import PAYLOAD_KEY, model_state
 
 
@@ -32,7 +33,14 @@ def build_model_from_checkpoint(
     Returns:
         The model on ``device`` in eval mode, and the stored (resolved, read-only) config.
     """
-    payload = load_checkpoint(path)
+    return model_from_payload(load_checkpoint(path), path, device, use_average)
+
+
+def model_from_payload(
+    payload: Mapping[str, Any], path: PathLike, device: Union[str, torch.device] = "cpu", use_average: bool = True
+) -> tuple[nn.Module, DictConfig]:
+    """:func:`build_model_from_checkpoint` of a checkpoint already read (:func:`load_checkpoint`
+    of ``path``): a caller that also needs its records reads the file once."""
     cfg = stored_config(payload, path)
     model = build_model(without_frozen_files(cfg).model)
     try:
@@ -49,9 +57,6 @@ def without_frozen_files(cfg: DictConfig) -> DictConfig:
     this machine, is not read again."""
     present = {k: None for k in FROZEN_FILE_KEYS if OmegaConf.select(cfg, k) is not None}
     return with_updates(cfg, present) if present else cfg
-
-
-NETWORK_NAMES = {"dynamicstereo": "DynamicStereo", "ppmstereo_official": "PPMStereo"}
 
 
 def network_name(model_cfg: Mapping[str, Any]) -> str:
@@ -71,12 +76,18 @@ def checkpoint_label(path: PathLike, use_average: bool = True) -> str:
     (ours)`` for a trained one (its stored config; older files have nothing else), ``..., weight
     average)`` when its moving average is what :func:`build_model_from_checkpoint` loads."""
     payload = load_checkpoint(path, mmap=True)  # the config and records only: the weights stay on disk
+    return payload_label(payload, use_average)
+
+
+def payload_label(payload: Mapping[str, Any], use_average: bool = True) -> str:
+    """:func:`checkpoint_label` of a checkpoint already read (:func:`load_checkpoint`)."""
     origin = payload.get("converted_from")
-    if isinstance(origin, dict) and origin.get("arch") in NETWORK_NAMES:
+    if isinstance(origin, dict) and origin.get("arch") in catalog.names("arch"):
         setting = f", {origin['setting']}" if origin.get("setting") else ""
-        return f"{NETWORK_NAMES[origin['arch']]} (released weights{setting})"
+        return f"{catalog.lookup('arch', origin['arch']).info.label} (released weights{setting})"
     average = ", weight average" if use_average and payload.get(PAYLOAD_KEY) else ""
     return f"{network_name(payload.get('config', {}).get('model', {}))} (ours{average})"
 
 
-__all__ = ["FROZEN_FILE_KEYS", "NETWORK_NAMES", "build_model_from_checkpoint", "checkpoint_label", "network_name", "without_frozen_files"]
+__all__ = ["FROZEN_FILE_KEYS", "build_model_from_checkpoint", "checkpoint_label", "model_from_payload", "network_name", "payload_label",
+           "without_frozen_files"]

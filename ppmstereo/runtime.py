@@ -36,7 +36,7 @@ import torch
 
 from ppmstereo.errors import UserError
 
-from ppmstereo.choices import AMP_MODES  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import AMP_MODES  # noqa: E402,F401  (one table of every config choice)
 _AMP_DTYPES = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 

@@ -84,9 +84,12 @@ from ppmstereo.convert.release_runner import (
 ROOT = Path(__file__).resolve().parents[1]
 from ppmstereo.machine import matmul_rate
 
+from ppmstereo.spec import catalog
+
 BenchError = ReleaseError  # this script's one-line errors
 
-TARGET_RATIO = {"ppmstereo_official": 0.75, "dynamicstereo": 0.85}
+#: ours / released CPU time per architecture (its catalog entry's speed target)
+TARGET_RATIO = {name: catalog.lookup("arch", name).info.speed_target for name in NETWORKS}
 DISP_TOL = 1e-3  # px, max abs
 
 # ---- measuring (used by the worker processes) ---------------------------------------------------

@@ -74,7 +74,7 @@ def machine(args: argparse.Namespace, device: torch.device) -> dict[str, Any]:
 def sdpa(args: argparse.Namespace, device: torch.device) -> dict[str, Any]:
     """Which SDPA backends accept each policy's read-out call."""
     from ppmstereo.config import load_config
-    from ppmstereo.memory import POLICY_REGISTRY
+    from ppmstereo.memory import policy_entries
     from ppmstereo.memory.readout import attend
 
     cfg = load_config(str(ROOT / "configs" / "model" / f"{args.preset}.yaml")).model
@@ -82,16 +82,17 @@ def sdpa(args: argparse.Namespace, device: torch.device) -> dict[str, Any]:
     h, w = args.height // 4, args.width // 4
     dtype = torch.bfloat16 if device.type == "cuda" else torch.float32
     out = {}
-    for policy, entry in POLICY_REGISTRY.items():
-        if entry.selector is None:
+    for entry in policy_entries():
+        policy, selector = entry.name, entry.load()
+        if selector is None:
             continue
         n = args.frames
         q = torch.randn(n, h * w, d, device=device, dtype=dtype)
         kk = torch.randn(n, k, h * w, d, device=device, dtype=dtype)
         v = torch.randn(n, k, h * w, c, device=device, dtype=dtype)
-        # what the selector declares it hands the read-out (ppmstereo/memory/registry.py)
-        valid = torch.ones(n, k, dtype=torch.bool, device=device) if entry.selector.needs_valid else None
-        with_mass = entry.selector.needs_mass
+        # what the selector declares it hands the read-out (ppmstereo/memory/base.py)
+        valid = torch.ones(n, k, dtype=torch.bool, device=device) if selector.needs_valid else None
+        with_mass = selector.needs_mass
         row: dict[str, Any] = {}
         if device.type == "cuda":
             from torch.nn.attention import SDPBackend, sdpa_kernel
@@ -114,7 +115,7 @@ def sdpa(args: argparse.Namespace, device: torch.device) -> dict[str, Any]:
 
 def _model(args: argparse.Namespace, device: torch.device) -> tuple[torch.nn.Module, Any]:
     from ppmstereo.config import load_config
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     cfg = load_config(str(ROOT / "configs" / "model" / f"{args.preset}.yaml"))
     torch.manual_seed(0)

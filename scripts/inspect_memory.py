@@ -72,7 +72,7 @@ def load(args: argparse.Namespace) -> tuple[torch.nn.Module, Any]:
 
     from ppmstereo.model_loading import build_model_from_checkpoint
     from ppmstereo.config import load_config
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     if (args.checkpoint is None) == (args.init is None):
         raise SystemExit("give a CHECKPOINT or --init CONFIG (not both)")

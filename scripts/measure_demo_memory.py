@@ -46,7 +46,7 @@ def random_checkpoint(path: Path) -> Path:
     from omegaconf import OmegaConf
 
     from ppmstereo.config import load_config
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.checkpoint import save_checkpoint
 
     cfg = load_config(str(ROOT / "configs" / "model" / "ppmstereo_tiny.yaml"))

@@ -30,7 +30,7 @@ def worker(args: argparse.Namespace) -> dict:
 
     from ppmstereo.config import load_config
     from ppmstereo.machine import rss_mib
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     torch.manual_seed(0)
     cfg = load_config(args.config, [f"model.memory.policy={args.worker}", f"model.memory.k={args.k}"])

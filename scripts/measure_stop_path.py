@@ -76,7 +76,7 @@ def measure_validation(frames: int, height: int, width: int) -> dict:
     import torch
 
     from ppmstereo.evaluation.inference import windowed_inference
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     cfg = _recipe()
     torch.manual_seed(0)

@@ -36,7 +36,8 @@ from ppmstereo.config import load_config  # noqa: E402
 from ppmstereo.data import build_dataset, collate_stereo  # noqa: E402
 from ppmstereo.losses import build_loss  # noqa: E402
 from ppmstereo.memory.stats import summarize_states  # noqa: E402
-from ppmstereo.model import SCALE_NAMES, build_model  # noqa: E402
+from ppmstereo.model import SCALE_NAMES  # noqa: E402
+from ppmstereo.networks import build_model
 
 VARIANTS = {
     "default": [],

@@ -38,7 +38,8 @@ from ppmstereo.config import load_config
 from ppmstereo.machine import rss_mib
 from ppmstereo.runtime import resolve_device
 from ppmstereo.memory import build_memory
-from ppmstereo.model import SCALES, build_model
+from ppmstereo.model import SCALES
+from ppmstereo.networks import build_model
 
 # The CPU flash-attention kernel has no FLOP formula in torch's registry (it would count as 0).
 if torch.ops.aten._scaled_dot_product_flash_attention_for_cpu not in fc.flop_registry:

@@ -121,7 +121,7 @@ def test_reevaluate_scores_each_finished_run_again_with_its_stored_config(ablate
 
     from ppmstereo.checkpoint import save_checkpoint
     from ppmstereo.config import load_config
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     cfg = load_config(str(ROOT / "configs" / "train" / "synthetic.yaml"), [
         "data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.num_test=2",

@@ -8,7 +8,7 @@ import torch
 
 from ppmstereo.config import load_config
 from ppmstereo.losses import build_loss
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "configs" / "train" / "synthetic.yaml")
 

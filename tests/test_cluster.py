@@ -28,7 +28,7 @@ TINY = [
 
 
 def _model(cfg):
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     torch.manual_seed(0)
     return build_model(cfg.model).eval()

@@ -87,7 +87,7 @@ def test_a_version_1_checkpoint_config_migrates_and_its_checkpoint_loads(tmp_pat
 
     from ppmstereo.checkpoint import save_checkpoint
     from ppmstereo.config import CONFIG_VERSION, config_from_dict, migrate
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.model_loading import build_model_from_checkpoint
 
     old = json.loads(V1.read_text())
@@ -112,7 +112,7 @@ def test_a_version_1_checkpoint_config_migrates_and_its_checkpoint_loads(tmp_pat
 
 
 def test_every_choice_key_exists_with_an_allowed_default():
-    from ppmstereo.choices import CHOICES, HANDOFFS, _values
+    from ppmstereo.spec.choices import CHOICES, HANDOFFS, _values
     from ppmstereo.config import load_config
     from ppmstereo.model import HANDOFF_SIGNS
 

@@ -17,7 +17,7 @@ from ppmstereo.config import load_config
 from ppmstereo.convert.api import ARCHS, Architecture, convert_checkpoint
 from ppmstereo.convert.errors import ConversionError
 from ppmstereo.convert.mapping import MappingSpec, Rule, Unused
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 
 from _scripts import load_script
 

@@ -3,17 +3,15 @@ named, and a spec option the dataset does not declare is refused by name."""
 
 import pytest
 
-from ppmstereo.config import load_config
+from ppmstereo.config import ConfigError, load_config
 from ppmstereo.data import build_dataset
 from ppmstereo.data import registry
 from ppmstereo.data.synthetic import SyntheticStereoVideo
 
 
 @pytest.fixture
-def toy(monkeypatch):
+def toy(catalog_sandbox):
     """A dataset registered for this test only, reading its root and no spec option."""
-    monkeypatch.setattr(registry, "DATASETS", dict(registry.DATASETS))
-    monkeypatch.setattr(registry, "DATASET_OPTIONS", dict(registry.DATASET_OPTIONS))
     seen = {}
 
     @registry.register_dataset("toy_ds")
@@ -35,9 +33,11 @@ def test_a_missing_root_is_named(toy):
         build_dataset(cfg.data, "test")
 
 
-def test_an_undeclared_option_is_refused(toy):
-    cfg = load_config(None, ["data.test=[{name: toy_ds, split: test, passes: [final]}]"])
-    with pytest.raises(ValueError, match=r"data.test\[0\].passes=\['final'\] is not an option of 'toy_ds' \(it reads none"):
-        build_dataset(cfg.data, "test")
+def test_an_undeclared_option_is_refused_where_the_config_is_read(toy):
+    with pytest.raises(ConfigError, match=r"command line: data.test\[0\].passes=\['final'\] is not an option of "
+                                          r"'toy_ds' \(it reads none"):
+        load_config(None, ["data.test=[{name: toy_ds, split: test, passes: [final]}]"])
+    with pytest.raises(ConfigError, match=r"data.test\[0\].name must be one of synthetic, .*toy_ds; got 'nosuch'"):
+        load_config(None, ["data.test=[{name: nosuch, split: test}]"])
     with pytest.raises(ValueError, match="are not spec options"):
         registry.register_dataset("bad", options=("stride",))

@@ -36,7 +36,7 @@ def test_two_process_gloo_replicas_identical(tmp_path):
     match = re.search(r"replicas identical on 2 ranks, weights sha1 ([0-9a-f]{40})", log)
     assert match, log[-2000:]
 
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.config import config_from_dict
 
     payload = load_checkpoint(tmp_path / "ddp" / "checkpoints" / "last.pt")

@@ -15,7 +15,7 @@ from ppmstereo.config import load_config
 from ppmstereo.demo.app import run
 from ppmstereo.demo.pointcloud import read_ply
 from ppmstereo.evaluation.inference import streaming_inference, windowed_inference
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 from ppmstereo.checkpoint import save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -186,7 +186,7 @@ def test_the_readme_python_example_runs(tmp_path, capsys):
 
     from ppmstereo.checkpoint import save_model_checkpoint
     from ppmstereo.config import load_config
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     block = next(b for b in re.findall(r"```python\n(.*?)```", _text(ROOT / "README.md"), flags=re.S)
                  if "build_model_from_checkpoint" in b)

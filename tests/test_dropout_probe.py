@@ -15,7 +15,7 @@ from ppmstereo.evaluation.metrics import (
     previous_frame_oracle,
     transition_subset_metrics,
 )
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBE = ROOT / "configs" / "data" / "synthetic_dropout.yaml"

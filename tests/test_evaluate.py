@@ -190,7 +190,7 @@ def test_subprocess_exit_code_and_no_traceback(tmp_path):
 
 
 def _tiny_checkpoint(tmp_path) -> Path:
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.checkpoint import save_checkpoint
 
     cfg = load_config(str(ROOT / "configs/model/ppmstereo_tiny.yaml"), ["run.name=tiny"])
@@ -221,6 +221,32 @@ def test_evaluate_py_end_to_end_tiny(tmp_path, capsys):
     assert "SGBM (fair)" in comparison and "SGBM (plain)" in comparison and "zero prediction" in comparison
     assert set(out) >= {"model", "sgbm", "sgbm_plain", "comparison"}
     assert "Comparison" in capsys.readouterr().out
+
+
+def test_one_evaluation_checks_the_stored_config_once_and_reads_the_checkpoint_once(tmp_path, monkeypatch):
+    import ppmstereo.spec.loader as loader
+    from ppmstereo.evaluation.evaluator import run_evaluation
+
+    ckpt = _tiny_checkpoint(tmp_path)
+    cfg = load_config(str(ROOT / "configs/eval/synthetic.yaml"), [
+        f"checkpoint={ckpt}", "eval.iters=2", "eval.kernel_size=2", "eval.device=cpu", "eval.baselines=false",
+        "data.synthetic.num_test=1", "data.synthetic.eval_frames=3", "data.synthetic.height=32",
+        "data.synthetic.width=64", f"eval.output_dir={tmp_path / 'out'}"])
+    calls = {"check": 0, "load": 0}
+    check, load = loader._check, torch.load
+
+    def counted_check(*args, **kwargs):
+        calls["check"] += 1
+        return check(*args, **kwargs)
+
+    def counted_load(*args, **kwargs):
+        calls["load"] += 1
+        return load(*args, **kwargs)
+
+    monkeypatch.setattr(loader, "_check", counted_check)
+    monkeypatch.setattr(torch, "load", counted_load)
+    summary = run_evaluation(cfg)
+    assert calls == {"check": 1, "load": 1} and summary["label"] == "PPMStereo (ours)"
 
 
 # ---- a real loader: a tiny fake Sintel tree ---------------------------------------------------

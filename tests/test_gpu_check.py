@@ -15,10 +15,10 @@ def test_every_step_runs_on_a_cpu(tmp_path):
     assert gpu_check.main([*TINY, "--out", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["machine"]["device"] == "cpu" and data["machine"]["gpus_visible"] == 0
-    from ppmstereo.memory import POLICY_REGISTRY
+    from ppmstereo.memory import policy_entries
 
     # every registered policy with a read-out (the built-ins, and any another test registered)
-    assert set(data["sdpa"]) == {name for name, entry in POLICY_REGISTRY.items() if entry.selector is not None}
+    assert set(data["sdpa"]) == {entry.name for entry in policy_entries() if entry.load() is not None}
     assert {"full", "memflow", "latest", "random", "xmem", "rmem", "ppm"} <= set(data["sdpa"])
     step = data["train_step"]["batch_1"]
     assert step["peak_mib"] > 0 and step["step_s"] > 0 and step["projected_days"] > 0

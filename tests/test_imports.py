@@ -89,7 +89,7 @@ def _cycle(graph: dict[str, set[str]]):
 
 def test_the_graph_is_read():
     assert len(GRAPH) > 60
-    assert "ppmstereo.model" in GRAPH["ppmstereo.model_loading"]
+    assert "ppmstereo.networks" in GRAPH["ppmstereo.model_loading"]
     assert "ppmstereo.state_dict" in GRAPH["ppmstereo.encoder.convnext"]
 
 
@@ -104,7 +104,7 @@ def test_the_cycle_finder_finds_one():
 
 
 SUBPACKAGES = sorted(n for n, p in MODULES.items() if p.name == "__init__.py") + [
-    "ppmstereo.checkpoint", "ppmstereo.model_loading", "ppmstereo.model",
+    "ppmstereo.checkpoint", "ppmstereo.model_loading", "ppmstereo.model", "ppmstereo.networks", "ppmstereo.config",
 ]
 
 

@@ -300,7 +300,7 @@ def test_real_tiny_model_windowed_and_streaming():
     from pathlib import Path
 
     from ppmstereo.config import load_config
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     cfg = load_config(str(Path(__file__).resolve().parents[1] / "configs/model/ppmstereo_tiny.yaml"))
     torch.manual_seed(0)

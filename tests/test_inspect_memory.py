@@ -76,7 +76,7 @@ def test_readout_knocked_out_zeroes_and_restores_every_alpha():
 
     from ppmstereo.config import load_config
     from ppmstereo.memory import AttentionMemory, readout_knocked_out
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     cfg = load_config(str(ROOT / "configs" / "train" / "synthetic.yaml"), [*SMALL, "model.memory.alpha_init=0.3"])
     model = build_model(cfg.model)
@@ -108,7 +108,7 @@ def test_init_model_writes_png_and_json(inspect, tmp_path, capsys):
 def test_checkpoint_source_and_no_memory(inspect, tmp_path, capsys):
     from ppmstereo.checkpoint import save_checkpoint
     from ppmstereo.config import load_config
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     cfg = load_config(str(ROOT / "configs" / "train" / "synthetic.yaml"), [*SMALL, "model.memory.policy=none"])
     model = build_model(cfg.model)

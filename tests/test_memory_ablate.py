@@ -21,9 +21,9 @@ def test_compose_merges_base_ablation_eval_and_overrides(ablate, tmp_path):
         eval_config=ROOT / "configs" / "eval" / "synthetic_protocol.yaml",
         out_dir=tmp_path,
         steps=7,
-        overrides=["train.batch_size=1", "model.memory.options.random.seed=4"],
+        overrides=["train.batch_size=1", "model.memory.options.ppm.pool_size=2"],
     )
-    assert cfg.model.memory.k == 3 and cfg.model.memory.options.random.seed == 4
+    assert cfg.model.memory.k == 3 and cfg.model.memory.options.ppm.pool_size == 2
     assert cfg.model.memory.qk_dim == 32  # from the tiny model preset under the training base
     assert cfg.train.steps == 7 and cfg.train.batch_size == 1
     assert cfg.run.name == "k3" and cfg.run.dir == str(tmp_path)

@@ -9,7 +9,7 @@ from omegaconf import OmegaConf
 
 from ppmstereo.config import load_config
 from ppmstereo.memory import build_memory
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 ABLATIONS = sorted((ROOT / "configs" / "ablation").glob("*.yaml"))

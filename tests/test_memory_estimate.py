@@ -7,7 +7,7 @@ import torch
 from torch._subclasses.fake_tensor import FakeTensorMode
 
 from ppmstereo.config import load_config
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 from ppmstereo.training.memory_estimate import (
     BLOCK,
     MIB,

@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from ppmstereo.config import load_config
 from ppmstereo.memory import policy_names
 from ppmstereo.memory.readout import attend, fused_head_size
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 
 TINY = "configs/model/ppmstereo_tiny.yaml"
 

@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from ppmstereo.config import load_config
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 
 PRESETS = sorted((Path(__file__).resolve().parents[1] / "configs" / "model").glob("*.yaml"))
 MEMORY_PRESETS = [p for p in PRESETS if load_config(str(p)).model.memory.policy != "none"]

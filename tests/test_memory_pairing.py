@@ -3,7 +3,7 @@
 import torch
 
 from ppmstereo.config import load_config
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 
 TINY = "configs/model/ppmstereo_tiny.yaml"
 

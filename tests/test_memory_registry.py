@@ -1,5 +1,6 @@
-"""The policy registry: one entry per policy, what each selector declares matches what it does,
-its options come from ``model.memory.options.<policy>``, and version 2's flat keys still load."""
+"""The policies in the catalog: one entry per policy, what each selector declares matches what it does,
+its options come from ``model.memory.options.<policy>`` (the policy in use's only are stored), and
+version 2's flat keys still load."""
 
 import json
 import warnings
@@ -8,11 +9,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from ppmstereo.choices import ChoiceError
+from ppmstereo.spec.choices import ChoiceError
 from ppmstereo.config import CONFIG_VERSION, ConfigError, config_from_dict, load_config, migrate
-from ppmstereo.memory import POLICY_REGISTRY, build_selector, policy_names
+from ppmstereo.memory import build_selector, policy_entry, policy_names
 from ppmstereo.memory.base import MemoryKeys, MemoryState
-from ppmstereo.memory.registry import option_values, register_policy
+from ppmstereo.memory.registry import register_policy
+from ppmstereo.spec.options import option_values
 
 from _memory import memory_node
 
@@ -27,7 +29,7 @@ def test_every_built_in_policy_is_registered_and_in_the_docstring_table():
     assert set(BUILT_IN) <= set(policy_names())
     for name in BUILT_IN:
         assert f"\n{name} " in memory.__doc__, name
-        assert POLICY_REGISTRY[name].summary
+        assert policy_entry(name).summary
 
 
 @pytest.mark.parametrize("policy", [p for p in BUILT_IN if p != "none"])
@@ -49,17 +51,20 @@ def test_options_come_from_the_policy_node_and_are_checked():
     cfg = load_config(None, ["model.memory.policy=rmem", "model.memory.options.rmem.ucb_c=2"])
     assert cfg.model.memory.options.rmem.ucb_c == 2.0 and isinstance(cfg.model.memory.options.rmem.ucb_c, float)
     assert build_selector(cfg.model.memory).ucb_c == 2.0
-    assert cfg.model.memory.options.ppm.similarity == "paper"  # every policy's defaults are written out
+    assert list(cfg.model.memory.options) == ["rmem"]  # the policy in use's options only are written out
+    assert list(load_config(None, ["model.memory.policy=none"]).model.memory.options) == []
     for override, match in (("model.memory.options.rmem.ucbc=2", r"ucbc is not an option of policy 'rmem' \(its options"),
                             ("model.memory.options.ppm.pick=3", "must be a bool"),
                             ("model.memory.options.ppm.similarity=foo", "must be one of paper, official, none"),
-                            ("model.memory.options.nosuch.x=1", "no memory policy 'nosuch'"),
+                            ("model.memory.options.nosuch.x=1", "model.memory.options.nosuch must be one of none, "),
+                            ("model.memory.options.random.seed=true", "seed must be a int like its default 0; got True"),
+                            ("model.memory.options.rmem.ucb_c=true", "ucb_c must be a float like its default 1.5"),
                             ("model.memory.policy=nosuch", "model.memory.policy must be one of none, ")):
         with pytest.raises(ConfigError, match=match) as info:
             load_config(None, [override])
         assert str(info.value).startswith("command line:")
     with pytest.raises(ChoiceError, match="ucb_offset"):
-        option_values("rmem", {"ucb_offset": "far"})
+        option_values(policy_entry("rmem"), {"ucb_offset": "far"}, "model.memory.options.rmem")
 
 
 def test_a_flat_key_of_version_2_is_moved_with_a_warning(tmp_path):
@@ -70,7 +75,7 @@ def test_a_flat_key_of_version_2_is_moved_with_a_warning(tmp_path):
     old_file.write_text("model:\n  memory:\n    policy: random\n    seed: 7\n    use_confidence: false\n")
     with pytest.warns(FutureWarning, match=str(old_file)):
         cfg = load_config(str(old_file))
-    assert cfg.model.memory.options.random.seed == 7 and cfg.model.memory.options.ppm.use_confidence is False
+    assert cfg.model.memory.options == {"random": {"seed": 7}}  # ppm's moved key: checked, not in use
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the shipped configs use today's keys
         for path in sorted((ROOT / "configs").rglob("*.yaml")):
@@ -81,7 +86,7 @@ def test_a_stored_version_2_config_migrates_and_its_checkpoint_loads(tmp_path):
     """A checkpoint's config written by version 2 (flat keys: rmem with its options changed, PPM's
     pick and similarity changed, random's seed) loads with every value where version 3 keeps it."""
     from ppmstereo.checkpoint import save_checkpoint
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.model_loading import build_model_from_checkpoint
     from ppmstereo.training.resume_check import config_changes
 
@@ -92,7 +97,7 @@ def test_a_stored_version_2_config_migrates_and_its_checkpoint_loads(tmp_path):
     assert new["version"] == CONFIG_VERSION and "ucb_c" in old["model"]["memory"]  # the input is unchanged
     opts = new["model"]["memory"]["options"]
     assert opts["rmem"] == {"usage_ema": 0.6, "ucb_c": 2.5, "ucb_offset": 8.0}
-    assert opts["ppm"]["pick"] is False and opts["ppm"]["similarity"] == "official" and opts["random"] == {"seed": 3}
+    assert list(opts) == ["rmem"]  # version 3 -> 4: the options of the policy in use only
     cfg = config_from_dict(old)
     sel = build_selector(cfg.model.memory)
     assert (sel.ema, sel.ucb_c, sel.ucb_offset) == (0.6, 2.5, 8.0)
@@ -126,7 +131,7 @@ def test_a_policy_registered_twice_or_without_defaults_is_refused():
 
     with pytest.raises(TypeError, match=r"fields \['x'\] need defaults"):
         register_policy("nodefault", options=NoDefault)
-    assert "nodefault" not in POLICY_REGISTRY
+    assert "nodefault" not in policy_names()
 
 
 def test_an_old_key_in_an_evaluation_config_is_read_as_todays(tmp_path):

@@ -8,7 +8,8 @@ import torch
 
 from ppmstereo.config import load_config
 from ppmstereo.losses import build_loss
-from ppmstereo.model import SCALE_NAMES, PPMStereo, PPMStereoOutput, build_model
+from ppmstereo.model import SCALE_NAMES, PPMStereo, PPMStereoOutput
+from ppmstereo.networks import build_model
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "model"
 TINY = str(CONFIGS / "ppmstereo_tiny.yaml")

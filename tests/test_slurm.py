@@ -113,3 +113,26 @@ def test_scancel_saves_and_is_not_requeued(slurm, tmp_path):
     assert "SIGTERM: the job is ending (not requeued by this script)" in out and "requeueing" not in out
     status = _runs.status(tmp_path / "r")
     assert status["state"] == "stopped" and status["signal"] == "SIGTERM", status
+
+
+def test_the_job_script_resumes_a_plug_in_run(slurm, tmp_path):
+    """A run of the LRU example policy (``imports=[examples/lru_policy.py]``, relative to the
+    repository the job starts in) stopped at step 2 is resumed by the one-node job script and
+    finishes; the plug-in's options are its checkpoint's."""
+    plugin = ["imports=[examples/lru_policy.py]", "model.memory.policy=lru", "model.memory.k=2"]
+    first = [*_runs.TINY, *plugin, "train.steps=2", f"run.dir={tmp_path}", "run.name=r"]
+    done = subprocess.run(_runs.torchrun(first), cwd=_runs.REPO, env=_runs.env(), capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    job = _submit(slurm, tmp_path, "scripts/slurm/train.sbatch", "--time=5",
+                  train_args=[*_runs.TINY, *plugin, "train.steps=4", f"run.dir={tmp_path}", "run.name=r"])
+    fields = slurm.wait_for(job, ENDED, timeout=600)
+    out = (tmp_path / "job.out").read_text(errors="replace")
+    assert fields["JobState"] == "COMPLETED", out[-4000:]
+    assert "starting at step 2" in out, out[-4000:]
+    status = _runs.status(tmp_path / "r")
+    assert status["state"] == "finished" and status["step"] == 4 and status["job_id"] == str(job)
+    from ppmstereo.checkpoint import load_checkpoint
+
+    stored = load_checkpoint(tmp_path / "r" / "checkpoints" / "last.pt")["config"]
+    assert stored["model"]["memory"]["policy"] == "lru" and list(stored["model"]["memory"]["options"]) == ["lru"]

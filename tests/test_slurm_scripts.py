@@ -8,6 +8,7 @@ import os
 import signal
 import stat
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -47,6 +48,12 @@ with open(os.environ["FAKE_LOG"], "a") as log:
 write("stopped", start if mode == "stall" else start + 5)
 sys.exit(1)  # torchrun's code after a signal it handled
 """
+# A python that takes 2 s longer over ``train.py --status`` (the first status call; torch-free, it
+# is quicker than the 0.5 s at which the tests below signal "during" it), then runs the real one.
+SLOW_STATUS_PYTHON = """#!/bin/sh
+case "$*" in *--status*) sleep 2 ;; esac
+exec {python} "$@"
+"""
 FAKE_SCONTROL = """#!/bin/sh
 echo "scontrol $*" >> "$FAKE_LOG"
 exit "${FAKE_SCONTROL_RC:-0}"
@@ -59,9 +66,11 @@ def _stub(folder: Path, name: str, text: str) -> None:
     path.chmod(path.stat().st_mode | stat.S_IEXEC)
 
 
-def _start(tmp_path, mode, start=0, scontrol_rc=0, restart="0", startup=1.5):
+def _start(tmp_path, mode, start=0, scontrol_rc=0, restart="0", startup=1.5, slow_status=False):
     stubs = tmp_path / "bin"
     stubs.mkdir(exist_ok=True)
+    if slow_status:
+        _stub(stubs, "python", SLOW_STATUS_PYTHON.format(python=sys.executable))
     _stub(stubs, "torchrun", FAKE_TORCHRUN)
     _stub(stubs, "scontrol", FAKE_SCONTROL)
     run = tmp_path / "runs" / "r"
@@ -92,9 +101,9 @@ def _finish(proc) -> tuple[int, str]:
 def test_an_early_warning_waits_for_the_run_then_requeues(tmp_path, delay):
     """USR1 before the training has its handler (it would die of it) is held until status.json
     says running for this job and restart, then forwarded; a stopped run that advanced requeues.
-    At 0.5 s the script is still reading the status (train.py --status, about 2 s); at 3 s its
-    stand-in torchrun is started but not ready (4 s start-up)."""
-    proc = _start(tmp_path, "stop", startup=4.0)
+    At 0.5 s the script is still reading the status (train.py --status, made 2 s slower); at 3 s
+    its stand-in torchrun is started but not ready (4 s start-up)."""
+    proc = _start(tmp_path, "stop", startup=4.0, slow_status=delay < 1)
     time.sleep(delay)
     proc.send_signal(signal.SIGUSR1)
     code, out = _finish(proc)
@@ -141,9 +150,9 @@ def test_no_progress_in_the_job_is_not_requeued(tmp_path):
 def test_term_never_requeues(tmp_path, delay):
     """TERM (scancel, preemption, the limit itself) reaches every process from slurmstepd; here
     the stand-in gets it directly too, as it would. At 0.5 s it comes during the first status
-    call (train.py parsing the config), whose output is redirected: it is still logged, and no
-    training step is started."""
-    proc = _start(tmp_path, "stop")
+    call (train.py parsing the config, made 2 s slower), whose output is redirected: it is still
+    logged, and no training step is started."""
+    proc = _start(tmp_path, "stop", slow_status=delay < 1)
     time.sleep(delay)
     proc.send_signal(signal.SIGTERM)
     pids = subprocess.run(["pgrep", "-f", str(tmp_path / "bin" / "torchrun")], capture_output=True, text=True).stdout.split()

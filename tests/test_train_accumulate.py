@@ -104,7 +104,7 @@ def test_compile_with_accumulation_under_ddp_is_refused(tmp_path):
 
 
 def test_a_non_finite_micro_batch_skips_the_whole_step(tmp_path, monkeypatch):
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.training import loop
 
     cfg = load_config(CONFIG, [*_runs.TINY, "train.accumulate_steps=2", "train.steps=1", "train.save_every=0",

@@ -16,7 +16,7 @@ from ppmstereo.data.base import ConcatStereo
 from ppmstereo.data.synthetic import SyntheticStereoVideo
 from ppmstereo.evaluation.inference import windowed_inference
 from ppmstereo.evaluation.metrics import aggregate, sequence_metrics
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 from ppmstereo.training import validation
 from ppmstereo.training.distributed import DistInfo
 

@@ -22,7 +22,7 @@ from ppmstereo.convert.rule_weights import rule_state_dict, rule_tensor
 from ppmstereo.encoder.vda import VideoDepthAnythingS
 from ppmstereo.encoder.vfm import VFMFeatureEncoder
 from ppmstereo.errors import UserError
-from ppmstereo.model import build_model
+from ppmstereo.networks import build_model
 from ppmstereo.training.loop import check_frozen_weights
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Optional, Sequence, Union
+from typing import Iterator, Mapping, Optional, Sequence, Union
 
 import torch
 from omegaconf import DictConfig
@@ -30,8 +30,9 @@ from ppmstereo.convert.errors import ConversionError
 from ppmstereo.convert.manifest import MANIFESTS_DIR, Manifest, read_manifest
 from ppmstereo.convert.mapping import MappingSpec, convert_state_dict
 from ppmstereo.convert.released import read_released_state_dict
-from ppmstereo.convert.specs import dynamicstereo, ppmstereo_official, ppmstereo_vda
 from ppmstereo.hashing import sha256_of
+from ppmstereo.spec import catalog
+from ppmstereo.spec.builtins import SETTINGS
 
 PathLike = Union[str, Path]
 
@@ -59,22 +60,24 @@ class Architecture:
         return read_manifest(self.manifest)
 
 
-def _packaged(name: str, spec: MappingSpec) -> Architecture:
-    return Architecture(name, spec, MANIFESTS_DIR / f"{name}.json", PRESETS_DIR / f"{name}.yaml")
+class _CatalogArchitectures(Mapping[str, Architecture]):
+    """The catalog's released architectures (kind ``arch``, ``ppmstereo/spec/builtins.py``) as
+    :class:`Architecture` records, read when asked (a plug-in's are there once it is imported)."""
+
+    def __getitem__(self, name: str) -> Architecture:
+        if name not in catalog.names("arch"):
+            raise KeyError(name)
+        entry = catalog.lookup("arch", name)
+        return Architecture(name, entry.load(), MANIFESTS_DIR / entry.info.manifest, PRESETS_DIR / entry.info.preset)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(catalog.names("arch"))
+
+    def __len__(self) -> int:
+        return len(catalog.names("arch"))
 
 
-#: the training setting of each checkpoint the authors publish (Table 1's "training" column)
-RELEASED_FILES = {
-    "ppmstereo_stereo_sf.pth": "SF", "ppmstereo_dr_sf.pth": "DR + SF",
-    "dynamic_stereo_sf.pth": "SF", "dynamic_stereo_dr_sf.pth": "DR + SF",
-}
-SETTINGS = {"sf": "SF", "dr_sf": "DR + SF"}
-
-ARCHS: dict[str, Architecture] = {
-    "ppmstereo_official": _packaged("ppmstereo_official", ppmstereo_official.SPEC),
-    "dynamicstereo": _packaged("dynamicstereo", dynamicstereo.SPEC),
-    "ppmstereo_vda": _packaged("ppmstereo_vda", ppmstereo_vda.SPEC),  # no published file; a user's own
-}
+ARCHS: Mapping[str, Architecture] = _CatalogArchitectures()
 
 
 def convert_checkpoint(
@@ -97,7 +100,7 @@ def convert_checkpoint(
         overrides: ``key=value`` config overrides on top of the preset that do not change the
             weights' shapes (e.g. ``model.test_iters=10``); stored in the checkpoint's config.
         setting: the training setting, ``sf`` or ``dr_sf`` (Table 1's rows); default: read from
-            the released file's name (:data:`RELEASED_FILES`), else unrecorded.
+            the released file's name (its catalog entry's ``files``), else unrecorded.
 
     Returns:
         ``out`` as a :class:`~pathlib.Path`.
@@ -125,7 +128,8 @@ def training_setting(src: Path, setting: Optional[str]) -> Optional[str]:
         if setting not in SETTINGS:
             raise ConversionError(f"--setting must be one of {sorted(SETTINGS)}, got {setting!r}")
         return SETTINGS[setting]
-    return RELEASED_FILES.get(src.name)
+    published = {f: s for entry in catalog.entries("arch") for f, s in entry.info.files.items()}
+    return published.get(src.name)
 
 
 def get_architecture(arch: str, archs: Mapping[str, Architecture] = ARCHS) -> Architecture:
@@ -179,7 +183,7 @@ def _existing(preset: Path, arch: str) -> Path:
 
 def _build(cfg: DictConfig, preset: Path) -> torch.nn.Module:
     """Our model of the preset; an invalid combination of sizes is a one-line error."""
-    from ppmstereo.model import build_model  # imported here: reading files needs no model code
+    from ppmstereo.networks import build_model  # imported here: reading files needs no model code
 
     try:
         return build_model(cfg.model)

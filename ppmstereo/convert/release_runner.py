@@ -44,10 +44,11 @@ from typing import Any, Callable, Optional, Sequence
 import numpy as np
 import torch
 
-NETWORKS = ("ppmstereo_official", "dynamicstereo")
-TITLE = {"ppmstereo_official": "PPMStereo (official preset)", "dynamicstereo": "DynamicStereo"}
+from ppmstereo.spec import catalog
 
-# What each release is, where its network class lives, and how its checkpoints were built.
+# How to run each release whose code this runner knows: where its clone is given, where its
+# network class lives, and how its checkpoints were built (the architecture itself, its label,
+# manifest and preset, is the catalog's entry, ppmstereo/spec/builtins.py).
 RELEASED: dict[str, dict[str, Any]] = {
     "ppmstereo_official": {
         "option": "--released-ppm",
@@ -76,6 +77,10 @@ RELEASED: dict[str, dict[str, Any]] = {
         "needs": ("einops",),
     },
 }
+
+#: the catalog's released architectures that this runner can run, and their titles
+NETWORKS = tuple(name for name in catalog.names("arch") if name in RELEASED)
+TITLE = {name: catalog.lookup("arch", name).info.title for name in NETWORKS}
 
 # The CPU changes to the scratch copy of PPMStereo: (file, text, replacement, expected count).
 PPM_PATCHES = (

@@ -34,7 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ppmstereo.choices import CORR_IMPLS, CORR_POOLS  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import CORR_IMPLS, CORR_POOLS  # noqa: E402,F401  (one table of every config choice)
 
 
 def _pool_w(x: Tensor, ceil: bool) -> Tensor:

@@ -14,12 +14,11 @@ from ppmstereo.data.base import (
 )
 from ppmstereo.data.errors import CorruptFileError, DatasetFormatError
 from ppmstereo.data.registry import (
-    DATASETS, build_augmentor, build_dataset, build_spec_dataset, dataset_root, register_dataset,
+    build_augmentor, build_dataset, build_spec_dataset, dataset_root, register_dataset,
 )
 from ppmstereo.data.synthetic import SyntheticStereoVideo
 
 __all__ = [
-    "DATASETS",
     "Clip",
     "ConcatStereo",
     "CorruptFileError",

@@ -41,7 +41,7 @@ from ppmstereo.data.base import FRAME_FLAGS
 Arrays = Dict[str, np.ndarray]
 _LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 YJITTER_PX = 2
-from ppmstereo.choices import ERASER_VIEWS, ERASER_FILLS  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import ERASER_VIEWS, ERASER_FILLS  # noqa: E402,F401  (one table of every config choice)
 CROP_MARGIN = 8
 
 

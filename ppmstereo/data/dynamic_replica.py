@@ -48,7 +48,7 @@ LAYOUT = __doc__.split("::", 1)[1].split("Disparity (", 1)[0].rstrip()
 CLIP_START_EVERY = 3
 MAX_STRIDE = 5
 # EVAL_WINDOWS: a non-train split: one clip per sequence | every window
-from ppmstereo.choices import EVAL_WINDOWS  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import EVAL_WINDOWS  # noqa: E402,F401  (one table of every config choice)
 
 
 class DynamicReplica(StereoVideoDataset):

@@ -17,7 +17,7 @@ import numpy as np
 
 from ppmstereo.data.errors import CorruptFileError
 
-from ppmstereo.choices import ON_ERROR  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import ON_ERROR  # noqa: E402,F401  (one table of every config choice)
 MAX_ATTEMPTS = 8
 FAULTS = (CorruptFileError, FileNotFoundError)
 

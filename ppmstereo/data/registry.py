@@ -2,46 +2,34 @@
 
 A factory takes ``(spec, data_cfg, augmentor)`` and returns a dataset; ``build_dataset`` builds
 every :class:`~ppmstereo.config.DatasetSpec` of ``data_cfg.<split>``, oversamples it ``repeat``
-times and concatenates the parts. A dataset declares, when it is registered, which of the spec's
-dataset-specific options it reads (:data:`SPEC_OPTIONS`); a spec that sets another one is refused,
-naming it. Its root is ``data.roots.<name>`` (an open mapping: a new dataset needs no schema edit).
-Augmentation (``data_cfg.augment``) is built only for the
-``train`` split and only when ``augment.enabled`` is true.
+times and concatenates the parts. The factories are catalog entries (``ppmstereo/spec/builtins.py``
+lists the built-ins below by name; a plug-in file registers its own with :func:`register_dataset`),
+each with the spec options it reads; the config check at load refuses a spec setting another one.
+Its root is ``data.roots.<name>`` (an open mapping: a new dataset needs no schema edit).
+Augmentation (``data_cfg.augment``) is built only for the ``train`` split and only when
+``augment.enabled`` is true.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable, Dict, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 from torch.utils.data import Dataset
 
 from ppmstereo.data.base import Augmentor, ConcatStereo, RepeatStereo, ground_truth_gap
+from ppmstereo.spec.builtins import DatasetInfo
+from ppmstereo.spec.catalog import lookup, registrar
 
 Factory = Callable[[Any, Any, Optional[Augmentor]], Dataset]
-DATASETS: Dict[str, Factory] = {}
 BUILD_SPLITS = ("train", "val", "test")
-#: the DatasetSpec fields only some datasets read; every other field applies to all of them
-SPEC_OPTIONS = ("passes", "subsets", "things_test_subset", "windows")
-#: dataset name -> the SPEC_OPTIONS it reads (declared by ``register_dataset``)
-DATASET_OPTIONS: Dict[str, tuple[str, ...]] = {}
 
 
-def register_dataset(name: str, options: Sequence[str] = ()) -> Callable[[Factory], Factory]:
-    """Decorator: register ``factory(spec, data_cfg, augmentor)`` under ``name``; ``options``
-    are the :data:`SPEC_OPTIONS` it reads (a spec setting another one is refused)."""
-    unknown = sorted(set(options) - set(SPEC_OPTIONS))
-    if unknown:
-        raise ValueError(f"dataset {name!r}: {unknown} are not spec options; known: {SPEC_OPTIONS}")
-
-    def wrap(factory: Factory) -> Factory:
-        if name in DATASETS:
-            raise ValueError(f"dataset {name!r} is registered twice")
-        DATASETS[name] = factory
-        DATASET_OPTIONS[name] = tuple(options)
-        return factory
-
-    return wrap
+def register_dataset(name: str, options: Sequence[str] = (), summary: str = "") -> Callable[[Factory], Factory]:
+    """Decorator: register ``factory(spec, data_cfg, augmentor)`` in the catalog as dataset
+    ``name``; ``options`` are the spec options it reads beyond the common ones (``passes``,
+    ``subsets``, ``things_test_subset``, ``windows``); a spec setting another one is refused at load."""
+    return registrar("dataset", name, info=DatasetInfo(tuple(options)), summary=summary)
 
 
 def _given_root(data_cfg: Any, name: str) -> Optional[str]:
@@ -57,20 +45,7 @@ def dataset_root(data_cfg: Any, name: str) -> Path:
     return Path(str(given))
 
 
-def _check_options(spec: Any, split: str, index: int) -> None:
-    """Refuse a spec option that its dataset does not read (it would be ignored silently)."""
-    from ppmstereo.config import DatasetSpec, plain
-
-    default = DatasetSpec()
-    for option in SPEC_OPTIONS:
-        if option not in DATASET_OPTIONS[spec.name] and plain(getattr(spec, option)) != getattr(default, option):
-            reads = ", ".join(DATASET_OPTIONS[spec.name]) or "none of them"
-            raise ValueError(f"data.{split}[{index}].{option}={plain(getattr(spec, option))!r} is not an option "
-                             f"of {spec.name!r} (it reads {reads})")
-
-
-@register_dataset("synthetic")
-def _synthetic(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
+def build_synthetic(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
     """Clip length comes from ``data.synthetic.num_frames`` (train) / ``eval_frames`` (val, test);
     ``spec.sample_len`` does not apply to the generator, ``spec.first_n_frames`` truncates."""
     from ppmstereo.data.synthetic import SyntheticStereoVideo
@@ -89,8 +64,7 @@ def _synthetic(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Data
     )
 
 
-@register_dataset("sceneflow", options=("passes", "subsets", "things_test_subset"))
-def _sceneflow(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
+def build_sceneflow(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
     from ppmstereo.data.sceneflow import SceneFlow
 
     return SceneFlow(
@@ -101,8 +75,7 @@ def _sceneflow(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Data
     )
 
 
-@register_dataset("dynamic_replica", options=("windows",))
-def _dynamic_replica(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
+def build_dynamic_replica(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
     from ppmstereo.data.dynamic_replica import DynamicReplica
 
     return DynamicReplica(
@@ -112,8 +85,7 @@ def _dynamic_replica(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -
     )
 
 
-@register_dataset("sintel", options=("passes",))
-def _sintel(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
+def build_sintel(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
     """Whole scenes; ``spec.sample_len`` does not apply (Sintel is evaluated per scene)."""
     from ppmstereo.data.sintel import SintelStereo
 
@@ -123,8 +95,7 @@ def _sintel(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset
     )
 
 
-@register_dataset("south_kensington")
-def _south_kensington(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
+def build_south_kensington(spec: Any, data_cfg: Any, augmentor: Optional[Augmentor]) -> Dataset:
     from ppmstereo.data.south_kensington import SouthKensington
 
     return SouthKensington(
@@ -172,11 +143,9 @@ def build_dataset(data_cfg: Any, split: str) -> Dataset:
     augmentor = build_augmentor(data_cfg.augment) if split == "train" else None
     parts = []
     for spec in specs:
-        if spec.name not in DATASETS:
-            raise ValueError(f"unknown dataset {spec.name!r} in data.{split}; registered: {sorted(DATASETS)}")
-        _check_options(spec, split, len(parts))
+        factory = lookup("dataset", spec.name, f"data.{split}[{len(parts)}].name").load()
         try:
-            ds = DATASETS[spec.name](spec, data_cfg, augmentor)
+            ds = factory(spec, data_cfg, augmentor)
         except FileNotFoundError as exc:  # name the key and the absolute path, keep the expected tree
             raise FileNotFoundError(f"data.{split}[{len(parts)}] ({spec.name}, split {spec.split!r}): "
                                     f"{_root_hint(data_cfg, spec.name)}{exc}") from None

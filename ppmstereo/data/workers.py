@@ -12,6 +12,10 @@ signals (``init_loader_worker(ignore=...)``) and are forked (:func:`loader_conte
 worker runs the parent's flag-only handler until it ignores the signal, whereas a worker started
 by ``spawn`` or ``forkserver`` (Python 3.14's default) would die of SIGUSR1's default action in
 that window, and a forkserver process that got the signal would start no more workers.
+
+A worker imports the config's plug-ins (``imports:``, ``ppmstereo/spec/plugins.py``) however it
+was started: a forked one has them already; one started by ``spawn`` or ``forkserver`` finds a
+plug-in file's classes by module name on the ``sys.path`` it inherits, and imports the rest here.
 """
 
 from __future__ import annotations
@@ -19,22 +23,27 @@ from __future__ import annotations
 import functools
 import multiprocessing
 import signal
-from typing import Callable, Optional, Sequence
+from typing import Callable, Mapping, Optional, Sequence
 
 import cv2
 
+from ppmstereo.spec.plugins import import_plugins
 
-def init_loader_worker(worker_id: int, ignore: Sequence[str] = ()) -> None:
+
+def init_loader_worker(worker_id: int, ignore: Sequence[str] = (), imports: Sequence[Mapping[str, str]] = ()) -> None:
     """``DataLoader(worker_init_fn=...)``: OpenCV on the worker's own thread only; the signals
-    named in ``ignore`` (e.g. ``SIGUSR1``) ignored."""
+    named in ``ignore`` (e.g. ``SIGUSR1``) ignored; the resolved plug-ins ``imports`` imported."""
     cv2.setNumThreads(0)
     for name in ignore:
         signal.signal(getattr(signal, name), signal.SIG_IGN)
+    import_plugins(imports)
 
 
-def loader_worker_init(stop_signals: Sequence[str]) -> Callable[[int], None]:
-    """The ``worker_init_fn`` of a training loader whose process stops on ``stop_signals``."""
-    return functools.partial(init_loader_worker, ignore=tuple(str(s) for s in stop_signals))
+def loader_worker_init(stop_signals: Sequence[str], imports: Sequence[Mapping[str, str]] = ()) -> Callable[[int], None]:
+    """The ``worker_init_fn`` of a training loader whose process stops on ``stop_signals``, for a
+    config whose resolved ``imports`` are ``imports``."""
+    return functools.partial(init_loader_worker, ignore=tuple(str(s) for s in stop_signals),
+                             imports=tuple(dict(item) for item in imports))
 
 
 def loader_context(num_workers: int) -> Optional[str]:

@@ -31,6 +31,7 @@ from ppmstereo.demo.rectification import rectification_warnings
 from ppmstereo.demo.runner import MODES, predict_video, processing_size
 from ppmstereo.demo.visualize import write_video
 from ppmstereo.demo.weights import SYNTHETIC_NOTE, load_model, newest_checkpoint
+from ppmstereo.spec.plugins import import_plugins, resolve_import
 from ppmstereo.errors import UserError
 from ppmstereo.runtime import AMP_MODES, computes_on_cpu, resolve_device
 from ppmstereo.runtime import flush_denormals
@@ -57,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = p.add_argument_group("model")
     run.add_argument("--checkpoint", help="a ppmstereo checkpoint; required for your own frames or video "
                                           "(the built-in synthetic clip: newest runs/*/checkpoints/last.pt)")
+    run.add_argument("--imports", nargs="+", default=[], metavar="PLUGIN",
+                     help="plug-in modules or .py files the checkpoint's config names (its imports:), "
+                          "relative to the working directory")
     run.add_argument("--runs-dir", default="runs", help="where to look for the newest checkpoint (default runs)")
     run.add_argument("--mode", choices=MODES, default="windowed",
                      help="windowed: the paper's protocol (overlapping windows); streaming: consecutive windows carrying the memory")
@@ -173,6 +177,7 @@ def _prepare(args: argparse.Namespace) -> _Job:
                         f"{args.runs_dir}/ is the default only for the built-in synthetic clip); e.g. a converted "
                         "release, docs/released_networks.md")
     ckpt = Path(args.checkpoint) if args.checkpoint else newest_checkpoint(args.runs_dir)
+    import_plugins([resolve_import(name, Path.cwd(), "--imports") for name in args.imports])
     model, cfg, origin = load_model(ckpt, device)
     _say(f"checkpoint: {ckpt} ({origin.describe()})")
     if origin.synthetic_only:

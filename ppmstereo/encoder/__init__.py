@@ -1,7 +1,7 @@
 """Feature encoders (the CNN at 1/4; PPMStereo_VDA's VFM encoder), SST block (1/16), pyramids, context."""
 
 from ppmstereo.encoder.attention import LinearAttentionLayer, TemporalAttentionLayer, linear_attention
-from ppmstereo.encoder.context import CONTEXT_KINDS, ContextCNN, split_context
+from ppmstereo.encoder.context import ContextCNN, split_context
 from ppmstereo.encoder.feature import FeatureEncoder, encode_pair
 from ppmstereo.encoder.position import interpolate_time, sine_position_encoding_2d
 from ppmstereo.encoder.residual import NORMS, ResidualBlock, make_norm
@@ -9,7 +9,6 @@ from ppmstereo.encoder.sst import FeaturePyramid, SSTBlock
 from ppmstereo.encoder.vfm import DecodedPyramid, VFMFeatureEncoder
 
 __all__ = [
-    "CONTEXT_KINDS",
     "NORMS",
     "ContextCNN",
     "DecodedPyramid",

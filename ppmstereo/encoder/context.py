@@ -16,13 +16,11 @@ An extra encoder maps (N, 3, H, W) to raw maps ``[x16, x8, x4]`` of ``hidden + c
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Any, Optional
 
 from torch import Tensor, nn
 
 from ppmstereo.encoder.residual import make_norm, residual_stage
-
-from ppmstereo.choices import CONTEXT_KINDS  # noqa: E402,F401  (one table of every config choice)
 
 
 def split_context(feature: Tensor, extra: Optional[Tensor], hidden_dim: int) -> tuple[Tensor, Tensor]:
@@ -80,3 +78,7 @@ class ContextCNN(nn.Module):
         x16 = self.down16(x8)
         return [head(x) for head, x in zip(self.heads, (x16, x8, x4))]
 
+
+def build_context_cnn(ctx: Any, channels: int) -> ContextCNN:
+    """``model.context.kind=cnn`` (a catalog entry) from the ``model.context`` node."""
+    return ContextCNN(channels, ctx.base_channels, ctx.norm)

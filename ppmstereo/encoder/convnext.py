@@ -14,7 +14,7 @@ and 1/4. The model averages each raw map with the feature split of that scale
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import torch
 import torch.nn.functional as F
@@ -191,3 +191,8 @@ def build_convnext_context(weights: Optional[str], out_channels: int) -> ConvNeX
             raise FileNotFoundError(f"ConvNeXt-V2 weights not found: {weights} (model.context.weights)")
         load_convnext_weights(backbone, weights)
     return ConvNeXtFPNContext(backbone, out_channels, pretrained=bool(weights))
+
+
+def build_convnext_fpn_context(ctx: Any, channels: int) -> ConvNeXtFPNContext:
+    """``model.context.kind=convnext_v2_fpn`` (a catalog entry) from the ``model.context`` node."""
+    return build_convnext_context(ctx.weights, channels)

@@ -5,7 +5,7 @@ Shared by the left and right views; both are run as one batch.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -64,3 +64,11 @@ def encode_pair(encoder: FeatureEncoder, left: Tensor, right: Tensor) -> tuple[T
     """Run the shared encoder on both views as one batch: (N, 3, H, W) x2 -> (N, C, h, w) x2."""
     both = encoder(torch.cat([left, right], dim=0))
     return both.chunk(2, dim=0)  # type: ignore[return-value]
+
+
+def build_cnn_feature_encoder(enc: Any) -> tuple[FeatureEncoder, type]:
+    """``model.encoder.kind=cnn`` (a catalog entry): the encoder of the ``model.encoder`` node and
+    the pyramid class that takes its 1/4 output (:class:`~ppmstereo.encoder.sst.FeaturePyramid`)."""
+    from ppmstereo.encoder.sst import FeaturePyramid
+
+    return FeatureEncoder(enc.feature_dim, enc.stem_channels, list(enc.stage_channels), enc.norm), FeaturePyramid

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
-from ppmstereo.choices import NORMS  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import NORMS  # noqa: E402,F401  (one table of every config choice)
 
 
 def make_norm(kind: str, channels: int) -> nn.Module:

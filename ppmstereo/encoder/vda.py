@@ -32,7 +32,7 @@ from __future__ import annotations
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ppmstereo.choices import VDA_NORMALIZE
+from ppmstereo.spec.choices import VDA_NORMALIZE
 from ppmstereo.encoder.dpt_temporal import DPTTemporalHead
 from ppmstereo.encoder.temporal_module import MAX_FRAMES, check_frames, sinusoid_table
 from ppmstereo.encoder.vit import PATCH, DinoViTS14

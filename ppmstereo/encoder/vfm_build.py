@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from ppmstereo.encoder.vda import VideoDepthAnythingS
-from ppmstereo.encoder.vfm import VFM_OUT_CHANNELS, VFMFeatureEncoder
+from ppmstereo.encoder.vfm import VFM_OUT_CHANNELS, DecodedPyramid, VFMFeatureEncoder
 
 #: model.encoder fields that vda_fpn does not read (its widths and norm are the release's)
 IGNORED_BY_VDA_FPN = ("stem_channels", "stage_channels", "norm")
@@ -30,4 +30,10 @@ def build_vfm_encoder(enc: Any) -> VFMFeatureEncoder:
                              weights_sha256=sha)
 
 
-__all__ = ["IGNORED_BY_VDA_FPN", "build_vfm_encoder"]
+def build_vfm_feature_encoder(enc: Any) -> tuple[VFMFeatureEncoder, type]:
+    """``model.encoder.kind=vda_fpn`` (a catalog entry): the VFM encoder and the pyramid class that
+    takes its decoded levels (:class:`~ppmstereo.encoder.vfm.DecodedPyramid`, the SST only)."""
+    return build_vfm_encoder(enc), DecodedPyramid
+
+
+__all__ = ["build_vfm_feature_encoder", "IGNORED_BY_VDA_FPN", "build_vfm_encoder"]

@@ -25,7 +25,6 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from ppmstereo.choices import check_choices
 from ppmstereo.config import with_updates
 from ppmstereo.data.base import FRAME_FLAGS
 from ppmstereo.errors import UserError
@@ -56,7 +55,7 @@ from ppmstereo.evaluation.metrics import (
 from ppmstereo.evaluation.sgbm import SGBMBaseline
 from ppmstereo.runtime import flush_denormals
 
-from ppmstereo.choices import METHODS  # noqa: E402  (one table of every config choice)
+from ppmstereo.spec.choices import METHODS  # noqa: E402  (one table of every config choice)
 BASELINES = ("sgbm", "sgbm_plain")
 METHOD_LABELS = {
     "model": "model",  # a checkpoint's own label comes from ppmstereo.model_loading.checkpoint_label
@@ -81,14 +80,17 @@ def resolve_checkpoint(cfg: DictConfig) -> Path:
     return path
 
 
-def load_evaluated_model(cfg: DictConfig, device: torch.device, checkpoint: Path,
-                         model_keys: Sequence[str] = ()) -> tuple[torch.nn.Module, dict[str, Any]]:
+def load_evaluated_model(cfg: DictConfig, device: torch.device, checkpoint: Path, model_keys: Sequence[str] = (),
+                         payload: Optional[dict] = None) -> tuple[torch.nn.Module, dict[str, Any]]:
     """The checkpoint's model, rebuilt from its stored config, with the given ``model.*`` keys
-    applied (:mod:`ppmstereo.evaluation.model_keys`); returns it and the keys applied."""
+    applied (:mod:`ppmstereo.evaluation.model_keys`); returns it and the keys applied.
+    ``payload``: the checkpoint already read (else it is read here)."""
+    from ppmstereo.checkpoint import load_checkpoint
     from ppmstereo.evaluation.model_keys import apply_model_keys
-    from ppmstereo.model_loading import build_model_from_checkpoint
+    from ppmstereo.model_loading import model_from_payload
 
-    model, stored = build_model_from_checkpoint(checkpoint, device, use_average=cfg.eval.use_ema)
+    payload = load_checkpoint(checkpoint) if payload is None else payload
+    model, stored = model_from_payload(payload, checkpoint, device, use_average=cfg.eval.use_ema)
     return apply_model_keys(model, stored, cfg, model_keys, checkpoint, device)
 
 
@@ -154,12 +156,9 @@ class MemoryStatsPredictor:
 
 
 def validate_eval_config(cfg: DictConfig) -> None:
-    """Reject impossible eval settings up front, with one-line messages."""
+    """Reject impossible eval settings up front, with one-line messages (the choices were checked
+    where the config was read, ``load_config``)."""
     ev = cfg.eval
-    try:  # a config from load_config passed this already; one merged by hand may not have
-        check_choices({"eval": ev})
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
     if ev.iters < 1:
         raise UserError(f"eval.iters must be >= 1, got {ev.iters}")
     try:
@@ -482,7 +481,15 @@ def _run_evaluation(cfg: DictConfig, dataset: Any, model_keys: Sequence[str]) ->
                         "eval.output_dir=DIR writes elsewhere")
     if dataset is None:
         dataset = _build_test_dataset(cfg)
-    model, applied = load_evaluated_model(cfg, device, checkpoint, model_keys) if ev.method == "model" else (None, {})
+    model, applied, label = None, {}, METHOD_LABELS.get(ev.method, ev.method)
+    if ev.method == "model":  # the checkpoint is read once: its weights, config and records
+        from ppmstereo.checkpoint import load_checkpoint
+        from ppmstereo.model_loading import payload_label
+
+        payload = load_checkpoint(checkpoint)
+        model, applied = load_evaluated_model(cfg, device, checkpoint, model_keys, payload)
+        label = payload_label(payload, ev.use_ema)
+        del payload
     predictor = build_predictor(cfg, device, checkpoint, model=model)
 
     results = evaluate_predictor(
@@ -497,7 +504,7 @@ def _run_evaluation(cfg: DictConfig, dataset: Any, model_keys: Sequence[str]) ->
     )
     dropout = any(r.flag_frames.get("dropout") for r in results)
     columns = eval_columns(ev.columns, ev.tepe, dropout)
-    summary = summarize(cfg, results, len(dataset), out_dir, checkpoint, columns)
+    summary = summarize(cfg, results, len(dataset), out_dir, checkpoint, columns, label)
     if applied:
         summary["model_keys"] = applied
     report = format_report(summary, results, columns)
@@ -514,8 +521,10 @@ def summarize(
     out_dir: Path,
     checkpoint: Optional[Path],
     columns: Sequence[tuple[str, str]],
+    label: Optional[str] = None,
 ) -> dict[str, Any]:
-    """The ``result_eval.json`` content: per-sequence and aggregate metrics, counts, protocol."""
+    """The ``result_eval.json`` content: per-sequence and aggregate metrics, counts, protocol;
+    ``label`` names the row (default: the checkpoint's label, read from it, or the method's)."""
     ev = cfg.eval
     scored = [r for r in results if r.metrics]
     zero_agg = aggregate((r.zero_metrics, r.frames) for r in scored)
@@ -530,7 +539,7 @@ def summarize(
     memory = _memory_aggregate(results)
     return {
         "method": ev.method,
-        "label": _label(ev.method, checkpoint, ev.use_ema),
+        "label": label or _label(ev.method, checkpoint, ev.use_ema),
         "preset": _preset_name(cfg),
         "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "sequences": [r.to_json() for r in results],

@@ -93,7 +93,7 @@ def resolve_stride(kernel_size: int, stride: Optional[int]) -> int:
     return stride
 
 
-from ppmstereo.choices import WINDOW_MODES  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import WINDOW_MODES  # noqa: E402,F401  (one table of every config choice)
 
 
 def window_plan(

@@ -35,7 +35,7 @@ DEGRADED_EPE_PREFIX = "disp_epe_degraded"  # EPE over the degraded frames only (
 DROPOUT_EPE_PREFIX = "disp_epe_dropout"  # EPE over the frames without stereo signal (the probe)
 DROPOUT_TEPE_PREFIX = "disp_temp_epe_dropout"  # TEPE over the frame pairs that contain one
 CLEAN_EPE_PREFIX = "disp_epe_clean"  # EPE over the probe's unflagged frames (the dropout EPE's reference)
-from ppmstereo.choices import TEPE_MODES  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import TEPE_MODES  # noqa: E402,F401  (one table of every config choice)
 
 
 def bad_key(prefix: str, threshold: float) -> str:

@@ -66,7 +66,7 @@ def apply_model_keys(
         UserError: a refused key, or keys whose model does not load the checkpoint strictly.
     """
     from ppmstereo.checkpoint import CheckpointError, load_state_dict_strict
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     changed = {}
     for key in keys:

@@ -4,8 +4,9 @@
 the memory config; it returns a :class:`MemoryReadout` (see ``base.py`` for the call sequence).
 
 Policies (``memory.policy``): each a :class:`FrameSelector` registered with
-``@register_policy`` (``registry.py``: the one place a policy is added, with its options dataclass,
-read from ``model.memory.options.<policy>``), behind one shared read-out:
+an entry of the catalog (``ppmstereo/spec/builtins.py`` lists the built-ins by dotted path, with their
+options dataclasses, read from ``model.memory.options.<policy>``; ``@register_policy`` adds one from
+a plug-in file), behind one shared read-out:
 
 =========  ===============================================================  ============
 policy     frames read by query frame t                                     file
@@ -31,35 +32,26 @@ from .bank import FrameBank, LatestSelector, MemFlowSelector, RMemOptions, RMemS
 from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selection
 from .play import LearnedTemporalPE, SinusoidTemporalPE
 from .policies import FullSelector, PPMOptions, PPMSelector, RandomOptions, RandomSelector
-from .registry import POLICY_REGISTRY, check_policy, policy_entry, policy_names, policy_options, register_policy
+from .registry import policy_entries, policy_entry, policy_names, policy_options, register_policy, selector_class
 from .qam import official_softmax_scale
 from .readout import (
     QK_INITS, READOUT_DTYPES, V_INITS, AttentionMemory, NoMemory, attend, init_qk, init_v, readout_knocked_out,
 )
 
-from ppmstereo.choices import check_choices
-
-
-def _checked(cfg: Any) -> Any:
-    """``cfg`` (a ``model.memory`` node) after the one check of its choice keys (a config from
-    :func:`ppmstereo.config.load_config` passed it already; a hand-made node is checked here)."""
-    check_choices({"model": {"memory": cfg}})
-    check_policy(cfg)
-    return cfg
-
 
 def build_selector(cfg: Any) -> FrameSelector:
-    """The frame selector of ``cfg.policy`` (any policy but ``none``)."""
-    return _selector(_checked(cfg))
+    """The frame selector of ``cfg.policy`` (any policy but ``none``); ``cfg`` is a checked
+    ``model.memory`` node (:func:`ppmstereo.config.load_config` checked it)."""
+    return _selector(cfg)
 
 
 def _selector(cfg: Any) -> FrameSelector:
     if cfg.k < 1:
         raise ValueError(f"memory.k must be >= 1, got {cfg.k}")
-    entry = policy_entry(cfg.policy)
-    if entry.selector is None:
+    selector = selector_class(cfg.policy)
+    if selector is None:
         raise ValueError(f"memory.policy {cfg.policy!r} has no selector")
-    return entry.selector.from_config(cfg, policy_options(cfg))
+    return selector.from_config(cfg, policy_options(cfg))
 
 
 def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: bool = True) -> MemoryReadout:
@@ -71,7 +63,7 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
         value_dim: channels of F_cost (values and output).
         with_values: ``policy: none`` only: keep the value projection (for a confidence head).
     """
-    if _checked(cfg).policy == "none":
+    if cfg.policy == "none":
         return NoMemory(context_dim, value_dim, with_values=with_values, v_init=cfg.v_init)
     selector = _selector(cfg)
     pe = None  # play's temporal position encoding P (paper §3.6), off with play or pe: none
@@ -98,7 +90,6 @@ def build_memory(cfg: Any, *, context_dim: int, value_dim: int, with_values: boo
 
 
 __all__ = [
-    "POLICY_REGISTRY",
     "AttentionMemory",
     "FrameBank",
     "FrameSelector",
@@ -124,10 +115,11 @@ __all__ = [
     "init_qk",
     "init_v",
     "build_selector",
-    "check_policy",
+    "policy_entries",
     "policy_entry",
     "policy_names",
     "policy_options",
     "readout_knocked_out",
     "register_policy",
+    "selector_class",
 ]

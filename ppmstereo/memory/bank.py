@@ -17,14 +17,14 @@ the statistics as they are.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any, Optional
 
 import torch
 from torch import Tensor
 
+from ppmstereo.spec.builtins import RMemOptions  # the options live on the torch-free floor
+
 from .base import FrameSelector, MemoryKeys, MemoryState, Selection
-from .registry import register_policy
 
 
 class FrameBank:
@@ -156,7 +156,6 @@ class BankSelector(FrameSelector):
         return Selection(indices=indices, valid=valid)  # empty slots masked; no host check
 
 
-@register_policy("latest", summary="the K most recent frames up to t (FIFO bank)")
 class LatestSelector(BankSelector):
     """``latest``: query t reads the K most recent frames up to itself, t-K+1..t (FIFO bank).
 
@@ -165,7 +164,6 @@ class LatestSelector(BankSelector):
     """
 
 
-@register_policy("memflow", summary="frame t and the previous frame (FIFO of one past frame)")
 class MemFlowSelector(LatestSelector):
     """``memflow``: MemFlow's memory for optical flow, a FIFO of one past frame.
 
@@ -181,7 +179,6 @@ class MemFlowSelector(LatestSelector):
         return cls()
 
 
-@register_policy("xmem", summary="bank of K frames, least-used evicted, first/newest protected")
 class XMemSelector(BankSelector):
     """``xmem``: XMem-style working memory of K frames with least-frequently-used eviction.
 
@@ -211,16 +208,6 @@ class XMemSelector(BankSelector):
         return {"usage_sum": usage_sum, "reads": reads}
 
 
-@dataclass(frozen=True)
-class RMemOptions:
-    """``model.memory.options.rmem``."""
-
-    usage_ema: float = 0.8  # relevance smoothing
-    ucb_c: float = 1.5  # exploration constant
-    ucb_offset: float = 8.0  # read-count offset
-
-
-@register_policy("rmem", options=RMemOptions, summary="bank of K frames, first kept, oldest (train) / UCB (test) evicted")
 class RMemSelector(BankSelector):
     """``rmem``: RMem-style restricted memory bank of K frames.
 

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ppmstereo.choices import WEIGHT_MODES  # noqa: F401  (re-exported)
+from ppmstereo.spec.choices import WEIGHT_MODES  # noqa: F401  (re-exported)
 
 _EPS = 1e-6
 

@@ -7,16 +7,16 @@ policies that treat the clip as a time-ordered stream (``latest``, ``memflow``, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, Optional
 
 import torch
 from torch import Tensor
 
+from ppmstereo.spec.builtins import PPMOptions, RandomOptions  # the options live on the torch-free floor
+
 from .base import FrameSelector, MemoryKeys, MemoryState, Selection
 from .pick import top_k
 from .qam import QualityAssessment, build_qam
-from .registry import register_policy
 
 
 def all_frames(batch: int, frames: int, device: torch.device) -> Tensor:
@@ -24,7 +24,6 @@ def all_frames(batch: int, frames: int, device: torch.device) -> Tensor:
     return torch.arange(frames, device=device).expand(batch, frames, frames)
 
 
-@register_policy("full", summary="all T frames")
 class FullSelector(FrameSelector):
     """``full``: every query frame reads every frame of the clip. Stores nothing, never evicts.
 
@@ -37,14 +36,6 @@ class FullSelector(FrameSelector):
         return Selection(indices=all_frames(b, t, keys.q.device))
 
 
-@dataclass(frozen=True)
-class RandomOptions:
-    """``model.memory.options.random``."""
-
-    seed: int = 0  # the draws' seed (with the read-out number)
-
-
-@register_policy("random", options=RandomOptions, summary="K frames drawn at random (seeded)")
 class RandomSelector(FrameSelector):
     """``random``: each query reads K frames of the clip drawn uniformly without replacement.
 
@@ -71,19 +62,6 @@ class RandomSelector(FrameSelector):
         return Selection(indices=picked.to(keys.q.device))
 
 
-@dataclass(frozen=True)
-class PPMOptions:
-    """``model.memory.options.ppm``: the pick and its quality assessment (paper §3.6; Tables 3-5)."""
-
-    pick: bool = True  # top-K on; off: every frame is read, still weighted by its score if play is on
-    use_confidence: bool = True  # QAM term S^c
-    # QAM's S^r factor: paper (avg-pool + L2) | official (max-pool, channel mean, cosine) | none
-    similarity: str = "paper"
-    pool_size: int = 4  # pooling factor of the similarity descriptor
-    redundancy: str = "paper"  # QAM's regulariser R: paper exp(-t_k/T) | official exp(-n_k/(sum n + T)) | none
-
-
-@register_policy("ppm", options=PPMOptions, summary="the K frames with the highest QAM score (ours)")
 class PPMSelector(FrameSelector):
     """``ppm`` (ours): QAM scores, then the top-K frames per query (Algorithm 1).
 

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ppmstereo.choices import REDUNDANCIES, SIMILARITIES  # noqa: F401  (re-exported)
+from ppmstereo.spec.choices import REDUNDANCIES, SIMILARITIES  # noqa: F401  (re-exported)
 
 
 def confidence_score(u: Tensor) -> Tensor:

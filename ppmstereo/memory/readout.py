@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ppmstereo.choices import QK_INITS, READOUT_DTYPES, V_INITS  # noqa: F401  (re-exported)
+from ppmstereo.spec.choices import QK_INITS, READOUT_DTYPES, V_INITS  # noqa: F401  (re-exported)
 
 from .base import FrameSelector, MemoryKeys, MemoryReadout, MemoryState, Selection, check_video
 from .pick import add_counts

@@ -44,10 +44,10 @@ class RecipePlan:
 
 
 def _describe(spec: Any) -> str:
-    from ppmstereo.data.registry import DATASET_OPTIONS
+    from ppmstereo.spec.catalog import lookup
 
     text = f"{spec.name} {spec.split}"
-    if "passes" in DATASET_OPTIONS.get(spec.name, ()):
+    if "passes" in lookup("dataset", spec.name).info.spec_options:
         text += f" [{', '.join(spec.passes)}]"
     if spec.windows != "first":
         text += f" windows={spec.windows}"
@@ -140,7 +140,7 @@ def _check_frozen_parts(cfg: Any) -> None:
     """Build the model on the meta device (no memory, no compute) and ask its frozen parts."""
     import torch
 
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.training.loop import check_frozen_weights
 
     with torch.device("meta"):

@@ -148,7 +148,7 @@ def build_train_loader(
         drop_last=True,
         pin_memory=info.device.type == "cuda",
         # OpenCV on one thread per worker; workers forked and deaf to the stop signals
-        worker_init_fn=loader_worker_init(cfg.train.stop_signals),
+        worker_init_fn=loader_worker_init(cfg.train.stop_signals, OmegaConf.to_container(cfg.imports, resolve=True)),
         multiprocessing_context=loader_context(cfg.train.num_workers),
         # Own generator: creating an iterator must not draw from the global torch RNG.
         generator=torch.Generator().manual_seed(cfg.train.seed),
@@ -159,7 +159,7 @@ def build_train_loader(
 def build_trainer(cfg: DictConfig, info: DistInfo, run_dir: Path) -> Trainer:
     """Model, loss, optimizer, schedule, scaler, data and logger for this process."""
     from ppmstereo.losses import build_loss
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
 
     set_tf32(info.device, cfg.train.tf32)
     model = build_model(cfg.model).to(info.device)

@@ -126,7 +126,7 @@ def random_clip(batch: int, frames: int, height: int, width: int) -> tuple[torch
 def training_parts(cfg: Any) -> tuple[nn.Module, torch.optim.Optimizer, nn.Module]:
     """The model (train mode), AdamW and the loss, built as the training loop builds them."""
     from ppmstereo.losses import build_loss
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.training.optim import build_optimizer
 
     model = build_model(cfg.model).train()
@@ -206,7 +206,7 @@ def estimate_inference_window(
     from torch._subclasses.fake_tensor import FakeTensorMode
 
     from ppmstereo.evaluation.inference import InputPadder
-    from ppmstereo.model import build_model
+    from ppmstereo.networks import build_model
     from ppmstereo.runtime import autocast
 
     iters = cfg.model.test_iters if iters is None else iters

@@ -9,7 +9,7 @@ from ppmstereo.update.conv3d import Conv3d
 from ppmstereo.update.upsample import convex_upsample_2d, convex_upsample_3d
 from ppmstereo.update.video import from_video, to_video
 
-from ppmstereo.choices import MASK_KINDS  # noqa: E402,F401  (one table of every config choice)
+from ppmstereo.spec.choices import MASK_KINDS  # noqa: E402,F401  (one table of every config choice)
 
 
 class FlowHead3D(nn.Module):

@@ -37,19 +37,12 @@ ppm_check_repo() {
     ppm_status > /dev/null || { ppm_log "train.py refused the arguments: ${PPM_ARGS[*]}"; exit 2; }
 }
 
-# STATE STEP STEPS JOB_ID RESTART of the run the train.py arguments name. The first call asks
-# train.py (it parses the config, about 2 s) where the run is; later ones read its status.json
-# alone (ppmstereo/run_status.py imports neither torch nor the package).
-PPM_RUN_DIR=""
+# STATE STEP STEPS JOB_ID RESTART of the run the train.py arguments name: train.py --status reads
+# the config (torch-free, a fraction of a second; docs/cluster.md) and the run's status.json.
 ppm_status() {
-    local line s1 s2 s3 s4 s5 path
-    if [ -z "$PPM_RUN_DIR" ]; then
-        line=$(python "$PPM_REPO/train.py" "${PPM_ARGS[@]}" --status) || return 1
-    else
-        line=$(python "$PPM_REPO/ppmstereo/run_status.py" "$PPM_RUN_DIR") || return 1
-    fi
-    read -r s1 s2 s3 s4 s5 path <<< "$line"  # the path (last) may hold spaces
-    PPM_RUN_DIR="${path%/*}"
+    local line s1 s2 s3 s4 s5
+    line=$(python "$PPM_REPO/train.py" "${PPM_ARGS[@]}" --status) || return 1
+    read -r s1 s2 s3 s4 s5 _path <<< "$line"  # the path (last) may hold spaces
     echo "$s1 $s2 $s3 $s4 $s5"
 }
 

@@ -1,7 +1,9 @@
 """Every config key that takes one of a fixed set of names, and its names: one table, read once.
 
-:func:`ppmstereo.config.load_config` checks a config against :data:`CHOICES` when it loads (and
-a checkpoint's stored config when it is read), naming the key and the allowed values, so the
+The keys whose names are open (a plug-in may add one: networks, encoders, context encoders,
+memory policies, datasets) are the catalog's (``ppmstereo/spec/catalog.py``); these are closed.
+:func:`ppmstereo.spec.loader.load_config` checks a config against :data:`CHOICES` when it loads
+(and a checkpoint's stored config when it is read), naming the key and the allowed values, so the
 builders can trust what they are given. The modules that implement a choice import its names
 from here. Values are plain strings (checkpoints are read with ``weights_only=True``, which
 refuses Enum members). A leaf module: it imports nothing of ours.
@@ -12,8 +14,6 @@ from __future__ import annotations
 from typing import Any, Iterator
 
 NORMS = ("instance", "batch", "group", "none")
-CONTEXT_KINDS = ("split", "cnn", "convnext_v2_fpn")
-ENCODER_KINDS = ("cnn", "vda_fpn")
 VDA_TAPS = ("rn", "paths")  # the readings of ppmstereo/encoder/vda.py
 VDA_NORMALIZE = ("none", "imagenet")
 CORR_IMPLS = ("reg", "alt")
@@ -47,17 +47,14 @@ INFERENCE_MODES = ("windowed", "streaming")
 
 #: config key -> allowed values (``[]`` = every entry of a list of dataset specs)
 CHOICES: dict[str, tuple[str, ...]] = {
-    "model.encoder.kind": ENCODER_KINDS,
     "model.encoder.vda.taps": VDA_TAPS,
     "model.encoder.vda.normalize": VDA_NORMALIZE,
     "model.encoder.norm": NORMS,
-    "model.context.kind": CONTEXT_KINDS,
     "model.context.norm": NORMS,
     "model.corr.impl": CORR_IMPLS,
     "model.corr.pool": CORR_POOLS,
     "model.update.upsample": MASK_KINDS,
     "model.handoff": HANDOFFS,
-    # model.memory.policy: the registered policies (ppmstereo/memory/registry.py checks it)
     "model.memory.options.ppm.similarity": SIMILARITIES,
     "model.memory.options.ppm.redundancy": REDUNDANCIES,
     "model.memory.weights": WEIGHT_MODES,
