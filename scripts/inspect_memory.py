@@ -190,7 +190,7 @@ def render(records: dict[str, dict], degraded: np.ndarray, title: str) -> np.nda
 def frame_kind_epe(pred: torch.Tensor, sample: dict) -> dict[str, float]:
     """EPE of ``pred`` (T, 1, H, W) on each of the clip's frame subsets (the evaluator's: dropped,
     degraded, clean) that has frames."""
-    from ppmstereo.evaluation.evaluator import frame_subsets
+    from ppmstereo.evaluation.scoring import frame_subsets
     from ppmstereo.evaluation.metrics import frame_subset_metrics
 
     out = {}

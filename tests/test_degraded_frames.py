@@ -92,7 +92,8 @@ def _seq(name, flags, err):
 
 
 def test_evaluator_weights_degraded_epe_by_degraded_frames(tmp_path):
-    from ppmstereo.evaluation.evaluator import eval_columns, evaluate_predictor, summarize
+    from ppmstereo.evaluation.report import eval_columns, summarize
+    from ppmstereo.evaluation.scoring import evaluate_predictor
 
     # the prediction is off by the value stored in the left view: 1 px on a, 3 px on b
     data = [_seq("a", [True, False, False, False], 1), _seq("b", [True, True, True, False], 3)]
@@ -113,7 +114,7 @@ def test_evaluator_weights_degraded_epe_by_degraded_frames(tmp_path):
 
 def test_evaluator_scores_the_magnitude_as_the_releases_do():
     """The releases' test loops score |prediction|: a prediction of -5 px against a GT of 5 px is exact."""
-    from ppmstereo.evaluation.evaluator import evaluate_predictor
+    from ppmstereo.evaluation.scoring import evaluate_predictor
 
     data = [_seq("a", [False] * 4, 0)]
     gt = data[0]["disparity"]
@@ -125,7 +126,7 @@ def test_evaluator_scores_the_magnitude_as_the_releases_do():
 
 
 def test_table_columns_come_from_the_eval_preset():
-    from ppmstereo.evaluation.evaluator import eval_columns
+    from ppmstereo.evaluation.report import eval_columns
 
     def labels(preset, tepe="signed"):
         return [label for label, _ in eval_columns(load_config(f"configs/eval/{preset}.yaml").eval.columns, tepe)]

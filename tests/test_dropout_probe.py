@@ -104,7 +104,8 @@ def test_subset_tepe_and_the_previous_frame_oracle_by_hand():
 
 
 def test_evaluator_reports_dropout_frames_and_the_oracle(tmp_path):
-    from ppmstereo.evaluation.evaluator import eval_columns, evaluate_predictor, format_report, summarize
+    from ppmstereo.evaluation.report import eval_columns, format_report, summarize
+    from ppmstereo.evaluation.scoring import evaluate_predictor
 
     cfg = load_config(str(PROBE), [f"eval.output_dir={tmp_path}", "data.synthetic.num_test=2",
                                    "data.synthetic.eval_frames=6", "data.synthetic.height=32",
@@ -167,7 +168,7 @@ def test_blind_control_trains_every_parameter(tmp_path):
 
 
 def test_frame_subsets_clean_is_the_frames_without_any_flag():
-    from ppmstereo.evaluation.evaluator import frame_subsets
+    from ppmstereo.evaluation.scoring import frame_subsets
 
     both = frame_subsets({"degraded": torch.tensor([0, 1, 0, 0]), "dropout": torch.tensor([0, 0, 1, 0])})
     assert both["clean"].tolist() == [True, False, False, True] and both["dropout"].dtype == torch.bool

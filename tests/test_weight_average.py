@@ -166,7 +166,7 @@ def test_validation_during_training_scores_the_average(monkeypatch):
 
 def test_evaluate_reads_eval_use_ema(runs):
     from ppmstereo.config import load_config
-    from ppmstereo.evaluation.evaluator import load_evaluated_model
+    from ppmstereo.evaluation.model_predictor import load_evaluated_model
 
     path = runs["root"] / "ema" / "checkpoints" / "last.pt"
     name = next(iter(runs["ema"][PAYLOAD_KEY]["weights"]))

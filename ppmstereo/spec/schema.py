@@ -345,7 +345,7 @@ class EvalConfig:
     save_predictions: bool = False  # write predictions/<sequence>.npy (always for data without GT)
     memory_stats: bool = True  # windowed: record alpha, attention entropy, share, picks (result_eval.json)
     flush_denormal: bool = True  # CPU: flush denormal floats to zero (ppmstereo/runtime.py)
-    # The table's columns (ppmstereo.evaluation.evaluator.COLUMNS); each eval preset lists the
+    # The table's columns (ppmstereo.evaluation.report.COLUMNS); each eval preset lists the
     # paper's for its data (Sintel: δ3px, Dynamic Replica: δ1px; docs/protocol.md).
     columns: List[str] = field(default_factory=lambda: [
         "epe", "bad_1px", "bad_3px", "tepe", "temp_bad_1px", "temp_bad_3px"])
