@@ -31,14 +31,7 @@ from torch import nn
 
 from ppmstereo.config import ConfigError, config_from_dict
 from ppmstereo.errors import UserError
-from ppmstereo.state_dict import (  # noqa: F401 - re-exported: they were defined here
-    KEYS_SHOWN,
-    compare_state_dict,
-    describe_key_report,
-    format_keys,
-    strip_wrapper_prefixes,
-    unwrap_model,
-)
+from ppmstereo.state_dict import compare_state_dict, describe_key_report, strip_wrapper_prefixes, unwrap_model
 
 FORMAT_TAG = "ppmstereo-checkpoint"
 FORMAT_VERSION = 1
@@ -267,13 +260,9 @@ def extract_state_dict(raw: Any, path: PathLike) -> dict:
 __all__ = [
     "FORMAT_TAG",
     "FORMAT_VERSION",
-    "KEYS_SHOWN",
     "CheckpointError",
-    "compare_state_dict",
-    "describe_key_report",
     "extract_state_dict",
     "first_line",
-    "format_keys",
     "is_ppmstereo_checkpoint",
     "load_checkpoint",
     "load_pretrained",
@@ -282,6 +271,4 @@ __all__ = [
     "save_checkpoint",
     "save_model_checkpoint",
     "stored_config",
-    "strip_wrapper_prefixes",
-    "unwrap_model",
 ]

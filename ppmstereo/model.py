@@ -35,6 +35,7 @@ from ppmstereo.correlation import Correlation1D
 from ppmstereo.encoder import SSTBlock, encode_pair, split_context
 from ppmstereo.memory import MemoryReadout, MemoryState, build_memory
 from ppmstereo.memory.stats import PROBE_QUERIES
+from ppmstereo.contract import DIVISOR
 from ppmstereo.spec import catalog
 from ppmstereo.update import (
     ConfidenceHead,
@@ -49,7 +50,6 @@ from ppmstereo.update import (
 
 SCALES = (16, 8, 4)  # working strides of the cascade, coarse to fine
 SCALE_NAMES = ("1/16", "1/8", "1/4")
-DIVISOR = 32  # H and W must be multiples of this (ConvNeXt's 1/32 level; 1/16 features pooled)
 HANDOFF_SIGNS = {"released": -1.0, "consistent": 1.0}  # model.handoff -> factor on the handed flow
 
 
@@ -252,13 +252,14 @@ class PPMStereo(nn.Module):
         h, w = flow.shape[-2:]
         fine = resize_flow(flow, (4 * h, 4 * w))  # what a scale with no iterations (N = 1) hands on
         result = _ScaleResult()
+        scale = _ScaleInputs(block, corr_volume, inp, keys, static, memory, frames, full_size)
         recompute = self.activation_checkpointing and self.training and torch.is_grad_enabled()
         for n in range(steps):
             last = n == steps - 1
             upsampled = self.training or last
             flow = flow.detach()  # RAFT: no gradient through the lookup position
-            args = (block, corr_volume, inp, keys, static, memory, frames, full_size, upsampled,
-                    self.training or emits, flow, net, motion_state, state)
+            now = _IterationState(flow, net, motion_state, state)
+            args = (scale, now, upsampled, self.training or emits)
             if recompute:  # the iteration's activations are recomputed in backward, not kept
                 it, flow, up, disp = checkpoint(self._iteration, *args, use_reentrant=False)
             else:
@@ -273,9 +274,8 @@ class PPMStereo(nn.Module):
         return result
 
     @staticmethod
-    def _iteration(block: UpdateBlock, corr_volume: Any, inp: Tensor, keys: Any, static: Any, memory: Any,
-                   frames: int, full_size: tuple[int, int], upsampled: bool, full: bool, flow: Tensor,
-                   net: Tensor, motion_state: Any, state: MemoryState) -> tuple[Any, Tensor, Any, Any]:
+    def _iteration(scale: "_ScaleInputs", now: "_IterationState", upsampled: bool,
+                   full: bool) -> tuple[Any, Tensor, Any, Any]:
         """One refinement iteration: the update step, the new flow, its x4 upsampling (when
         ``upsampled``) and the full-size disparity (when ``full``).
 
@@ -283,14 +283,43 @@ class PPMStereo(nn.Module):
         object (its trace and diagnostics new lists), so when activation checkpointing runs it
         again in backward the recomputed records are discarded and each is kept once.
         """
-        it = block.step(net=net, inp=inp, flow=flow, corr_volume=corr_volume, motion_state=motion_state,
-                        memory=memory, keys=keys, memory_state=state, frames=frames, static=static,
+        block = scale.block
+        it = block.step(net=now.net, inp=scale.inp, flow=now.flow, corr_volume=scale.corr_volume,
+                        motion_state=now.motion_state, memory=scale.memory, keys=scale.keys,
+                        memory_state=now.memory_state, frames=scale.frames, static=scale.static,
                         with_mask=upsampled)
-        flow = flow + it.delta
+        flow = now.flow + it.delta
         if not upsampled:
             return it, flow, None, None
-        fine = block.mask.upsample(flow, it.mask, frames)
-        return it, flow, fine, (-resize_flow(fine, full_size)[:, :1] if full else None)
+        fine = block.mask.upsample(flow, it.mask, scale.frames)
+        return it, flow, fine, (-resize_flow(fine, scale.full_size)[:, :1] if full else None)
+
+
+@dataclass(frozen=True)
+class _ScaleInputs:
+    """What every refinement iteration of one scale reads and none changes: the scale's update
+    block and memory, its correlation volume, the context ``inp`` (N, C, h, w), the memory's keys
+    and the step's static parts (``UpdateBlock.prepare``), T and the full (H, W)."""
+
+    block: UpdateBlock
+    corr_volume: Any
+    inp: Tensor
+    keys: Any
+    static: Any
+    memory: MemoryReadout
+    frames: int
+    full_size: tuple[int, int]
+
+
+@dataclass
+class _IterationState:
+    """What one iteration hands to the next: the flow (N, 2, h, w), the hidden ``net`` (N, C, h, w),
+    the motion state and the memory state."""
+
+    flow: Tensor
+    net: Tensor
+    motion_state: Optional[Tensor]
+    memory_state: MemoryState
 
 
 @dataclass
@@ -389,4 +418,4 @@ def build_ppmstereo(cfg: Any) -> PPMStereo:
     )
 
 
-__all__ = ["DIVISOR", "HANDOFF_SIGNS", "SCALES", "SCALE_NAMES", "PPMStereo", "PPMStereoOutput", "build_ppmstereo"]
+__all__ = ["HANDOFF_SIGNS", "SCALES", "SCALE_NAMES", "PPMStereo", "PPMStereoOutput", "build_ppmstereo"]

@@ -11,15 +11,9 @@ import ppmstereo.checkpoint as ckpt
 import ppmstereo.model_loading
 import ppmstereo.training.checkpoint as training_ckpt
 from ppmstereo.checkpoint import (
-    CheckpointError,
-    format_keys,
-    load_checkpoint,
-    load_pretrained,
-    load_state_dict_strict,
-    save_checkpoint,
-    save_model_checkpoint,
-    unwrap_model,
+    CheckpointError, load_checkpoint, load_pretrained, load_state_dict_strict, save_checkpoint, save_model_checkpoint,
 )
+from ppmstereo.state_dict import format_keys, unwrap_model
 from ppmstereo.errors import UserError
 from ppmstereo.model_loading import build_model_from_checkpoint
 from ppmstereo.config import load_config

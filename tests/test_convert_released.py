@@ -5,7 +5,8 @@ import torch
 
 from ppmstereo.cli import UserError
 from ppmstereo.convert.errors import ConversionError
-from ppmstereo.convert.released import read_released_state_dict, strip_common_prefixes
+from ppmstereo.convert.released import read_released_state_dict
+from ppmstereo.weight_files import strip_common_prefixes
 
 SD = {"fnet.conv1.weight": torch.ones(2, 3), "update_block16.aggregator.beta": torch.zeros(1)}
 

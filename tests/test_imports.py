@@ -5,7 +5,10 @@ at module level and inside functions alike (an import moved into a function hide
 not remove it), except under ``if TYPE_CHECKING:`` (annotations only). No module defines a
 module-level ``__getattr__``: there are no lazy re-exports left. An edge goes to the module named and, for
 ``from pkg import name``, to ``pkg.name`` when that is a module. A package's own ``__init__``
-importing its submodules is not a cycle: those edges run from the package to its children.
+importing its submodules is an edge to each of them; a module's import of its own package's
+siblings is not an edge to that package (its ``__init__`` ran before it). An import of ``a.b.c``
+from elsewhere is also an edge to the packages ``a.b`` above it (their ``__init__`` runs first), and a module that loads a catalog entry (``load("encoder", ...)``) has an edge to the
+module of every built-in entry of that kind (``ppmstereo/spec/builtins.py``).
 """
 
 import ast
@@ -56,10 +59,57 @@ def _imports(name: str, path: Path) -> set[str]:
                 continue
             out.add(base)
             out.update(f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in MODULES)
-    return {m for m in out if m in MODULES and m != name and not m.startswith(name + ".")}
+    return {m for m in out if m in MODULES and m != name}
 
 
-GRAPH = {name: _imports(name, path) for name, path in MODULES.items()}
+def _with_package_inits(name: str, targets: set[str]) -> set[str]:
+    """Importing ``a.b.c`` runs ``a/__init__`` and ``a.b/__init__`` first: an edge to each package
+    above a target, but the importer's own (they ran before it)."""
+    own = {".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)}
+    out = set(targets)
+    for target in targets:
+        parts = target.split(".")
+        out.update(p for p in (".".join(parts[:i]) for i in range(2, len(parts))) if p in MODULES and p not in own)
+    return {m for m in out if m != name and m not in own}
+
+
+def _catalog_edges() -> dict[str, set[str]]:
+    """kind -> the modules of its built-in entries' dotted paths (``ppmstereo/spec/builtins.py``):
+    a module that loads an entry of that kind (``load("kind", ...)``) imports one of them."""
+    tree = ast.parse((PKG / "spec" / "builtins.py").read_text())
+    out: dict[str, set[str]] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "register" and len(node.args) >= 3:
+            kind, target = (a.value if isinstance(a, ast.Constant) else None for a in (node.args[0], node.args[2]))
+            if isinstance(target, str):
+                out.setdefault(kind, set()).add(target.partition(":")[0])
+    return out
+
+
+CATALOG_EDGES = _catalog_edges()
+
+
+def _loads(path: Path) -> set[str]:
+    """Modules the catalog entries that ``path`` loads live in: calls ``load("kind", ...)`` or
+    ``lookup("kind", ...).load()``, and the memory's ``selector_class`` (kind ``policy``)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    found = set()
+    for node in ast.walk(tree):
+        call = node.func.value if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                                   and node.func.attr == "load" and isinstance(node.func.value, ast.Call)) else node
+        if not isinstance(call, ast.Call):
+            continue
+        fn = call.func.attr if isinstance(call.func, ast.Attribute) else getattr(call.func, "id", None)
+        if fn in ("load", "lookup") and call.args and isinstance(call.args[0], ast.Constant):
+            if fn == "load" or call is not node:
+                found.update(CATALOG_EDGES.get(call.args[0].value, ()))
+        if fn == "selector_class" and path.name != "registry.py":
+            found.update(CATALOG_EDGES["policy"])
+    return found
+
+
+GRAPH = {name: _with_package_inits(name, _imports(name, path) | (_loads(path) - {name}))
+         for name, path in MODULES.items()}
 
 
 def _cycle(graph: dict[str, set[str]]):
@@ -91,6 +141,9 @@ def test_the_graph_is_read():
     assert len(GRAPH) > 60
     assert "ppmstereo.networks" in GRAPH["ppmstereo.model_loading"]
     assert "ppmstereo.state_dict" in GRAPH["ppmstereo.encoder.convnext"]
+    assert "ppmstereo.model" in GRAPH["ppmstereo.networks"]  # through the catalog's network entry
+    assert "ppmstereo.encoder.vfm_build" in GRAPH["ppmstereo.model"]  # and its encoder entries
+    assert "ppmstereo.memory" in GRAPH["ppmstereo.model"]  # the package whose module it names
 
 
 def test_no_import_cycle():

@@ -14,11 +14,7 @@ import ppmstereo.losses
 from ppmstereo.config import load_config
 from ppmstereo.training import run_training
 from ppmstereo.model_loading import build_model_from_checkpoint
-from ppmstereo.checkpoint import (
-    CheckpointError,
-    load_checkpoint,
-    save_checkpoint,
-)
+from ppmstereo.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ppmstereo.training.loop import TrainingDiverged
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "configs" / "train" / "synthetic.yaml")

@@ -19,12 +19,8 @@ from typing import Iterator, Mapping, Optional, Sequence, Union
 import torch
 from omegaconf import DictConfig
 
-from ppmstereo.checkpoint import (
-    describe_key_report,
-    first_line,
-    load_state_dict_strict,
-    save_model_checkpoint,
-)
+from ppmstereo.checkpoint import first_line, load_state_dict_strict, save_model_checkpoint
+from ppmstereo.state_dict import describe_key_report
 from ppmstereo.config import load_config
 from ppmstereo.convert.errors import ConversionError
 from ppmstereo.convert.manifest import MANIFESTS_DIR, Manifest, read_manifest

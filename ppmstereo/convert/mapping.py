@@ -26,7 +26,8 @@ from typing import Callable, Iterable, Mapping, Optional, Sequence, Union
 
 import torch
 
-from ppmstereo.checkpoint import first_line, format_keys
+from ppmstereo.checkpoint import first_line
+from ppmstereo.state_dict import format_keys
 from ppmstereo.convert.errors import ConversionError
 from ppmstereo.convert.manifest import Manifest
 

@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any, Optional
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ppmstereo.state_dict import compare_state_dict, describe_key_report
+from ppmstereo.weight_files import WeightFileError, read_state_dict_file
 
 
 TINY_DIMS = (96, 192, 384, 768)
@@ -164,9 +164,10 @@ def load_convnext_weights(backbone: ConvNeXtV2, path: str) -> None:
 
     The classifier (``norm.*``, ``head.*``) is ignored; every backbone tensor must be present.
     """
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    if isinstance(state, dict) and "model" in state and isinstance(state["model"], dict):
-        state = state["model"]
+    try:  # the one reader of weight files; its own prefix is removed per name below
+        state = read_state_dict_file(path, what="ConvNeXt-V2 weights", prefixes=())
+    except WeightFileError as exc:
+        raise ValueError(f"{exc} (model.context.weights)") from None
     prefix = "cnet.convnext."
     state = {k[len(prefix):] if k.startswith(prefix) else k: v for k, v in state.items()}
     state = {k: v for k, v in state.items() if not k.startswith(("head.", "norm."))}

@@ -19,11 +19,10 @@ from typing import Mapping, Union
 
 import torch
 
-from ppmstereo.convert.errors import ConversionError
-from ppmstereo.convert.released import read_released_state_dict, strip_common_prefixes
 from ppmstereo.encoder.vda import VideoDepthAnythingS
 from ppmstereo.hashing import sha256_of
 from ppmstereo.state_dict import compare_state_dict, describe_key_report
+from ppmstereo.weight_files import WeightFileError, read_state_dict_file, strip_common_prefixes
 
 WEIGHTS_KEY = "model.encoder.vda.weights"
 _PREFIXES = ("backbone.", "module.", "model.")
@@ -50,8 +49,8 @@ def load_vda_weights(vda: VideoDepthAnythingS, path: Union[str, Path]) -> str:
     if not path.is_file():
         raise FileNotFoundError(f"Video Depth Anything weights not found: {path} ({WEIGHTS_KEY})")
     try:
-        state = strip_common_prefixes(read_released_state_dict(path), _PREFIXES)
-    except ConversionError as exc:
+        state = strip_common_prefixes(read_state_dict_file(path, what="released checkpoint"), _PREFIXES)
+    except WeightFileError as exc:
         raise ValueError(f"{exc} ({WEIGHTS_KEY})") from None
     report = compare_state_dict(vda, state)
     if any(report.values()):

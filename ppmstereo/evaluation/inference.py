@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ppmstereo.contract import DIVISOR
 from ppmstereo.runtime import AMP_MODES, autocast
 
 
@@ -32,10 +33,10 @@ class InputPadder:
 
     Args:
         shape: shape of the tensors to pad, ``(..., H, W)``.
-        divis_by: the multiple (32: the model's 1/16 features then still pool by 2).
+        divis_by: the multiple (:data:`ppmstereo.contract.DIVISOR`, what every network takes).
     """
 
-    def __init__(self, shape: Sequence[int], divis_by: int = 32) -> None:
+    def __init__(self, shape: Sequence[int], divis_by: int = DIVISOR) -> None:
         if len(shape) < 2 or divis_by < 1:
             raise ValueError(f"need a shape (..., H, W) and divis_by >= 1, got {shape}, {divis_by}")
         self.height, self.width = int(shape[-2]), int(shape[-1])
@@ -174,7 +175,7 @@ def _run_clip(
     **kwargs: Any,
 ) -> tuple[Tensor, Any]:
     """One padded forward pass over a clip ``(t, 3, H, W)`` -> ``((t, 1, H, W) float32, output)``."""
-    padder = InputPadder(left.shape, divis_by=32)
+    padder = InputPadder(left.shape)
     lp, rp = padder.pad(left.to(device), right.to(device))
     with autocast(device, amp):
         out = model(lp[None], rp[None], iters=iters, **kwargs)
@@ -243,7 +244,7 @@ def predict_clip(
     kwargs = {} if memory_states is None else {"memory_states": list(memory_states)}
     with torch.no_grad():
         disp, out = _run_clip(model, left, right, iters, amp, device, **kwargs)
-        padder = InputPadder(left.shape, divis_by=32)
+        padder = InputPadder(left.shape)
         confidence = _final_confidence(out, padder, left.device)
     states = getattr(out, "memory_states", None)
     return ClipPrediction(disp, confidence, list(states) if states else None)

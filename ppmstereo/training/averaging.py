@@ -13,7 +13,7 @@ from ppmstereo.errors import UserError
 from ppmstereo.weight_average import PAYLOAD_KEY, WeightAverage
 
 if TYPE_CHECKING:
-    from ppmstereo.training.loop import Trainer
+    from ppmstereo.training.trainer import Trainer
 
 
 def start_average(tr: "Trainer") -> Optional[WeightAverage]:

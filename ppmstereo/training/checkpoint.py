@@ -41,7 +41,7 @@ from ppmstereo.checkpoint import load_state_dict_strict, save_checkpoint
 from ppmstereo.training.distributed import barrier, gather_objects
 
 if TYPE_CHECKING:  # the loop's bundle of model, optimizer, schedule, logger (duck-typed here)
-    from ppmstereo.training.loop import Trainer
+    from ppmstereo.training.trainer import Trainer
 
 _STEP_FILE = re.compile(r"^step_(\d+)\.pt$")
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import time
 import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
@@ -27,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 from torch.utils.data import DataLoader
 
-from ppmstereo.checkpoint import load_checkpoint, load_pretrained, unwrap_model
+from ppmstereo.checkpoint import load_checkpoint, load_pretrained
 from ppmstereo.data.faults import TooManyBadSamples
 from ppmstereo.errors import UserError
 from ppmstereo.run_status import read_status, write_status
@@ -57,43 +56,13 @@ from ppmstereo.training.resume_check import refuse_other_experiment
 from ppmstereo.training.determinism import configure_determinism, restore_determinism, seed_everything
 from ppmstereo.training.seeded_dataset import SeededDataset
 from ppmstereo.training.signals import StopRequest, TrainingStopped
+from ppmstereo.training.trainer import Trainer
 from ppmstereo.training.step_log import is_log_step, log_images, log_memory, log_step, stats_states
 from ppmstereo.training.validation import run_validation, validation_due
-from ppmstereo.weight_average import WeightAverage
 
 
 class TrainingDiverged(UserError):
     """Too many skipped non-finite steps (loss or gradient norm) in a row."""
-
-
-@dataclass
-class Trainer:
-    """Everything one process needs to train; built by :func:`build_trainer`."""
-
-    cfg: DictConfig
-    info: DistInfo
-    run_dir: Path
-    model: nn.Module  # possibly DDP- and/or compile-wrapped
-    loss_fn: Any
-    optimizer: torch.optim.Optimizer
-    scheduler: Any
-    scaler: Optional[torch.amp.GradScaler]
-    dataset: "SeededDataset"
-    sampler: ResumableShardSampler
-    loader: DataLoader
-    logger: RunLogger
-    meter: dict = field(default_factory=dict)
-    last_logged: dict = field(default_factory=dict)  # the progress bar's loss, from the last logging step
-    stop: Optional[StopRequest] = None  # stop signals (SIGTERM, SIGUSR1) seen by this process
-    average: Optional[WeightAverage] = None  # train.ema_decay > 0: set once the weights are loaded
-
-    @property
-    def bare_model(self) -> nn.Module:
-        return unwrap_model(self.model)
-
-    @property
-    def checkpoint_dir(self) -> Path:
-        return self.run_dir / "checkpoints"
 
 
 def prepare_run_dir(cfg: DictConfig, command: Optional[Sequence[str]], info: DistInfo) -> Path:

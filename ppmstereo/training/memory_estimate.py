@@ -210,7 +210,7 @@ def estimate_inference_window(
     from ppmstereo.runtime import autocast
 
     iters = cfg.model.test_iters if iters is None else iters
-    height, width = InputPadder((height, width), divis_by=32).padded_shape
+    height, width = InputPadder((height, width)).padded_shape
     with FakeTensorMode():
         model = build_model(cfg.model).eval()
         left, right, _, _ = random_clip(1, frames, height, width)

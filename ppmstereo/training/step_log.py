@@ -8,14 +8,14 @@ from typing import TYPE_CHECKING, Any, Optional
 import torch
 from torch import nn
 
-from ppmstereo.checkpoint import unwrap_model
+from ppmstereo.state_dict import unwrap_model
 from ppmstereo.training.checkpoint import TrainState
 from ppmstereo.training.distributed import mean_over_ranks
 from ppmstereo.training.logging import visual_summary
 from ppmstereo.training.resume_check import global_batch
 
 if TYPE_CHECKING:  # the loop's bundle of model, config, logger (duck-typed here)
-    from ppmstereo.training.loop import Trainer
+    from ppmstereo.training.trainer import Trainer
 
 
 def log_step(

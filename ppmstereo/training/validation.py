@@ -15,7 +15,7 @@ from ppmstereo.training.distributed import DistInfo, barrier, gather_objects, ma
 from ppmstereo.training.seeded_dataset import SeededDataset
 
 if TYPE_CHECKING:  # the loop's bundle of model, config, logger (duck-typed here)
-    from ppmstereo.training.loop import Trainer
+    from ppmstereo.training.trainer import Trainer
 
 
 def validation_amp(cfg: DictConfig, device: torch.device) -> str:
