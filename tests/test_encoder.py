@@ -121,7 +121,7 @@ def test_context_cnn_scales_and_split():
 
 
 def test_convnext_context_local_weights(tmp_path):
-    from ppmstereo.encoder.convnext import ConvNeXtV2, build_convnext_context
+    from ppmstereo.backbones.convnext_v2 import ConvNeXtV2, build_convnext_context
 
     assert build_convnext_context(None, 8) is not None  # weights to come from a checkpoint
     with pytest.raises(FileNotFoundError, match="not found"):
@@ -146,7 +146,7 @@ def test_convnext_context_local_weights(tmp_path):
 
 
 def test_convnext_weights_refused_before_anything_is_loaded(tmp_path):
-    from ppmstereo.encoder.convnext import ConvNeXtV2, load_convnext_weights
+    from ppmstereo.backbones.convnext_v2 import ConvNeXtV2, load_convnext_weights
 
     backbone = ConvNeXtV2()
     before = {k: v.clone() for k, v in backbone.state_dict().items()}

@@ -4,7 +4,7 @@ import pytest
 import torch
 from torch import nn
 
-from ppmstereo.encoder.convnext import ConvNeXtFPNContext, ConvNeXtV2
+from ppmstereo.backbones.convnext_v2 import ConvNeXtFPNContext, ConvNeXtV2
 from ppmstereo.errors import UserError
 from ppmstereo.training.loop import check_frozen_weights
 
@@ -25,7 +25,7 @@ def test_any_module_can_declare_missing_frozen_weights():
 
 
 def test_convnext_context_without_weights_is_refused(tmp_path):
-    from ppmstereo.encoder.convnext import build_convnext_context
+    from ppmstereo.backbones.convnext_v2 import build_convnext_context
 
     bare = ConvNeXtFPNContext(ConvNeXtV2(), 64)
     assert "model.context.weights" in bare.frozen_weights_missing()

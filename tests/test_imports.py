@@ -140,9 +140,9 @@ def _cycle(graph: dict[str, set[str]]):
 def test_the_graph_is_read():
     assert len(GRAPH) > 60
     assert "ppmstereo.networks" in GRAPH["ppmstereo.model_loading"]
-    assert "ppmstereo.state_dict" in GRAPH["ppmstereo.encoder.convnext"]
+    assert "ppmstereo.state_dict" in GRAPH["ppmstereo.backbones.convnext_v2"]
     assert "ppmstereo.model" in GRAPH["ppmstereo.networks"]  # through the catalog's network entry
-    assert "ppmstereo.encoder.vfm_build" in GRAPH["ppmstereo.model"]  # and its encoder entries
+    assert "ppmstereo.encoder.vda_fpn" in GRAPH["ppmstereo.model"]  # and its encoder entries
     assert "ppmstereo.memory" in GRAPH["ppmstereo.model"]  # the package whose module it names
 
 

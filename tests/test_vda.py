@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from ppmstereo.convert.rule_weights import rule_tensor
-from ppmstereo.encoder.vda import TAPS, VideoDepthAnythingS, mixes_frames, release_input
-from ppmstereo.encoder.vda_weights import load_vda_weights
+from ppmstereo.backbones.vda.model import TAPS, VideoDepthAnythingS, mixes_frames, release_input
+from ppmstereo.backbones.vda.weights import load_vda_weights
 
 DATA = Path(__file__).resolve().parent / "data" / "vda"
 REL_TOL = 1e-4  # max |ours - upstream| / max |upstream|

@@ -19,8 +19,8 @@ from ppmstereo.convert.api import ARCHS
 from ppmstereo.convert.mapping import convert_state_dict
 from ppmstereo.convert.release_runner import make_clip
 from ppmstereo.convert.rule_weights import rule_state_dict, rule_tensor
-from ppmstereo.encoder.vda import VideoDepthAnythingS
-from ppmstereo.encoder.vfm import VFMFeatureEncoder
+from ppmstereo.backbones.vda.model import VideoDepthAnythingS
+from ppmstereo.encoder.vda_fpn import VFMFeatureEncoder
 from ppmstereo.errors import UserError
 from ppmstereo.networks import build_model
 from ppmstereo.training.loop import check_frozen_weights

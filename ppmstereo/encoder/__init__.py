@@ -6,7 +6,7 @@ from ppmstereo.encoder.feature import FeatureEncoder, encode_pair
 from ppmstereo.encoder.position import interpolate_time, sine_position_encoding_2d
 from ppmstereo.encoder.residual import NORMS, ResidualBlock, make_norm
 from ppmstereo.encoder.sst import FeaturePyramid, SSTBlock
-from ppmstereo.encoder.vfm import DecodedPyramid, VFMFeatureEncoder
+from ppmstereo.encoder.vda_fpn import DecodedPyramid, VFMFeatureEncoder
 
 __all__ = [
     "NORMS",

@@ -100,12 +100,12 @@ register("network", "ppmstereo", "ppmstereo.model:build_ppmstereo",
 
 register("encoder", "cnn", "ppmstereo.encoder.feature:build_cnn_feature_encoder",
          summary="residual CNN at 1/4 (DynamicStereo, PPMStereo)")
-register("encoder", "vda_fpn", "ppmstereo.encoder.vfm_build:build_vfm_feature_encoder",
+register("encoder", "vda_fpn", "ppmstereo.encoder.vda_fpn:build_vfm_feature_encoder",
          summary="CNN + frozen Video Depth Anything Small taps, decoded at 1/16, 1/8, 1/4 (PPMStereo_VDA)")
 
 register("context", "split", None, summary="the left features' split alone (DynamicStereo)")
 register("context", "cnn", "ppmstereo.encoder.context:build_context_cnn", summary="a residual CNN (ours)")
-register("context", "convnext_v2_fpn", "ppmstereo.encoder.convnext:build_convnext_fpn_context",
+register("context", "convnext_v2_fpn", "ppmstereo.backbones.convnext_v2:build_convnext_fpn_context",
          summary="frozen ConvNeXt-V2-Tiny + FPN (PPMStereo)")
 
 register("policy", "none", None, summary="no read-out: F_agg = F_cost")

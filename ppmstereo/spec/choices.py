@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import Any, Iterator
 
 NORMS = ("instance", "batch", "group", "none")
-VDA_TAPS = ("rn", "paths")  # the readings of ppmstereo/encoder/vda.py
+VDA_TAPS = ("rn", "paths")  # the readings of ppmstereo/backbones/vda/model.py
 VDA_NORMALIZE = ("none", "imagenet")
 CORR_IMPLS = ("reg", "alt")
 CORR_POOLS = ("floor", "ceil")

@@ -34,7 +34,7 @@ class VDAConfig:
 class EncoderConfig:
     """Feature encoder (RAFT-style residual CNN, 1/4) and the SST block at 1/16.
 
-    ``kind=vda_fpn`` is PPMStereo_VDA's encoder (ppmstereo/encoder/vfm.py): its widths are fixed,
+    ``kind=vda_fpn`` is PPMStereo_VDA's encoder (ppmstereo/encoder/vda_fpn.py): its widths are fixed,
     so ``stem_channels``, ``stage_channels`` and ``norm`` are not read and ``feature_dim`` must be 256.
     """
 

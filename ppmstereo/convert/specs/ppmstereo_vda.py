@@ -2,7 +2,7 @@
 
 The released PPMStereo's names (``ppmstereo_official``), with its feature encoder replaced by
 ``MultiLevelEncoder_VFM`` (``fnet.*``: the stem, five residual stages, three up-convolutions and
-three decoders, ours in ``ppmstereo/encoder/vfm.py`` under the same names) and the frozen Video
+three decoders, ours in ``ppmstereo/encoder/vda_fpn.py`` under the same names) and the frozen Video
 Depth Anything Small under ``backbone.*`` (ours: ``feature_encoder.vda.*``, upstream's own names).
 No checkpoint of this network is published; the map serves a user's own release-trained file
 and the equivalence test. Stored but unused: the released PPMStereo's 17 tensors. Upstream's

@@ -19,7 +19,7 @@ from typing import Mapping, Union
 
 import torch
 
-from ppmstereo.encoder.vda import VideoDepthAnythingS
+from ppmstereo.backbones.vda.model import VideoDepthAnythingS
 from ppmstereo.hashing import sha256_of
 from ppmstereo.state_dict import compare_state_dict, describe_key_report
 from ppmstereo.weight_files import WeightFileError, read_state_dict_file, strip_common_prefixes

@@ -20,14 +20,14 @@ the SST block; the 1/8 and 1/4 outputs are used as decoded (:class:`DecodedPyram
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Any, Optional
 
 import torch
 from torch import Tensor, nn
 
 from ppmstereo.encoder.residual import residual_stage
 from ppmstereo.encoder.sst import SSTBlock
-from ppmstereo.encoder.vda import NORMALIZE, TAPS, VideoDepthAnythingS, release_input
+from ppmstereo.backbones.vda.model import NORMALIZE, TAPS, VideoDepthAnythingS, release_input
 
 VFM_OUT_CHANNELS = 256  # the release's output_dim (hidden 128 + context 128)
 VFM_WIDTHS = (64, 96, 128, 128, 128)  # stem/stage 1, 2, 3 (1/4), 4 (1/8), 5 (1/16)
@@ -143,4 +143,34 @@ class DecodedPyramid(nn.Module):
         return [self.sst.on_frames(l16, r16, frames), eighth, quarter]
 
 
-__all__ = ["VFM_OUT_CHANNELS", "VFM_WIDTHS", "DecodedPyramid", "VFMFeatureEncoder"]
+#: model.encoder fields that vda_fpn does not read (its widths and norm are the release's)
+IGNORED_BY_VDA_FPN = ("stem_channels", "stage_channels", "norm")
+
+
+def build_vfm_encoder(enc: Any) -> VFMFeatureEncoder:
+    """The VFM encoder; ``enc.vda.weights`` (a local file) fills the frozen VDA, else it stays
+    random and is reported by ``frozen_weights_missing`` (a forward runs; training refuses)."""
+    if enc.feature_dim != VFM_OUT_CHANNELS:
+        raise ValueError(
+            f"model.encoder.kind=vda_fpn has the release's fixed widths (output {VFM_OUT_CHANNELS} channels): "
+            f"model.encoder.feature_dim={enc.feature_dim} contradicts it (it does not read "
+            f"{', '.join('model.encoder.' + k for k in IGNORED_BY_VDA_FPN)})"
+        )
+    vda = VideoDepthAnythingS()
+    weights, sha = enc.vda.weights, None
+    if weights:
+        from ppmstereo.backbones.vda.weights import load_vda_weights
+
+        sha = load_vda_weights(vda, weights)
+    return VFMFeatureEncoder(vda, taps=enc.vda.taps, normalize=enc.vda.normalize, weights=weights or None,
+                             weights_sha256=sha)
+
+
+def build_vfm_feature_encoder(enc: Any) -> tuple[VFMFeatureEncoder, type]:
+    """``model.encoder.kind=vda_fpn`` (a catalog entry): the VFM encoder and the pyramid class that
+    takes its decoded levels (:class:`DecodedPyramid`, the SST only)."""
+    return build_vfm_encoder(enc), DecodedPyramid
+
+
+__all__ = ["IGNORED_BY_VDA_FPN", "VFM_OUT_CHANNELS", "VFM_WIDTHS", "DecodedPyramid", "VFMFeatureEncoder",
+           "build_vfm_encoder", "build_vfm_feature_encoder"]

@@ -3,7 +3,7 @@
 Attribution: the network facts (DINOv2 ViT-S/14 with intermediate blocks 2, 5, 8, 11; the
 temporal DPT head with features 64 and out channels 48/96/192/384; the tensor names) come from
 Video Depth Anything (DepthAnything/Video-Depth-Anything, Apache-2.0; the Small weights are
-Apache-2.0 too). The code is ours; see ``vit.py``, ``dpt_temporal.py``, ``temporal_module.py``.
+Apache-2.0 too). The code is ours; see ``vit.py``, ``dpt.py``, ``temporal.py``.
 
 ``VideoDepthAnythingS().state_dict()`` has the 351 names and shapes of upstream
 ``VideoDepthAnything(encoder='vits', features=64, out_channels=[48, 96, 192, 384])``
@@ -33,9 +33,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ppmstereo.spec.choices import VDA_NORMALIZE
-from ppmstereo.encoder.dpt_temporal import DPTTemporalHead
-from ppmstereo.encoder.temporal_module import MAX_FRAMES, check_frames, sinusoid_table
-from ppmstereo.encoder.vit import PATCH, DinoViTS14
+from ppmstereo.backbones.vda.dpt import DPTTemporalHead
+from ppmstereo.backbones.vda.temporal import MAX_FRAMES, check_frames, sinusoid_table
+from ppmstereo.backbones.vda.vit import PATCH, DinoViTS14
 
 BLOCKS = (2, 5, 8, 11)  # ViT-S blocks whose tokens feed the head
 TAPS = {  # model.encoder.vda.taps (the names are choices.VDA_TAPS)

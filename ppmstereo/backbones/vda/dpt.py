@@ -23,7 +23,7 @@ from typing import Optional, Sequence
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ppmstereo.encoder.temporal_module import MAX_FRAMES, TemporalModule
+from ppmstereo.backbones.vda.temporal import MAX_FRAMES, TemporalModule
 
 FEATURES = 64
 OUT_CHANNELS = (48, 96, 192, 384)
