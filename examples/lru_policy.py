@@ -4,7 +4,7 @@ last read is the oldest (least recently used), with one hyperparameter.
     python train.py imports=[examples/lru_policy.py] model.memory.policy=lru      (docs/architecture.md)
     python evaluate.py imports=[examples/lru_policy.py] checkpoint=runs/default/checkpoints/last.pt
 
-Nothing else changes: the config check, the builder, the read-out and ``scripts/gpu_check.py``
+Nothing else changes: the config check, the builder, the read-out and ``tools/gpu_check.py``
 read the catalog; the options live under ``model.memory.options.lru``.
 """
 

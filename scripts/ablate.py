@@ -16,7 +16,7 @@ clip with the evaluation protocol (windowed inference, ``eval.iters``). The mark
 JSON of all rows go to ``<out>/ablation.md`` and ``<out>/ablation.json``; every run keeps its own
 directory.
 
-``--seed S`` with ``--seeds N`` trains seed S alone, as the full run would (``scripts/gpu_probe.py``
+``--seed S`` with ``--seeds N`` trains seed S alone, as the full run would (``tools/gpu_probe.py``
 runs the seeds as parallel processes this way and combines them).
 
 ``--seeds N`` (N > 1) trains every config N times, with ``train.seed`` = 0 .. N-1 (model

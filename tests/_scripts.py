@@ -1,4 +1,4 @@
-"""Load a repository script (``scripts/*.py``, ``evaluate.py``) as a module, for tests."""
+"""Load a repository script (``scripts/*.py``, ``tools/*.py``, ``evaluate.py``) as a module, for tests."""
 
 import importlib.util
 import sys

@@ -1,6 +1,13 @@
-"""Shared fixtures."""
+"""Shared fixtures; the maintainers' tools (``tools/``, outside the package) importable by name."""
+
+import sys
+from pathlib import Path
 
 import pytest
+
+TOOLS = str(Path(__file__).resolve().parents[1] / "tools")
+if TOOLS not in sys.path:
+    sys.path.insert(0, TOOLS)  # tests of the release runner and the reference makers import them
 
 
 @pytest.fixture

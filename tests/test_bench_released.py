@@ -1,4 +1,4 @@
-"""scripts/bench_released.py: argument errors and the benchmark clip (no released code involved)."""
+"""tools/bench_released.py: argument errors and the benchmark clip (no released code involved)."""
 
 from pathlib import Path
 
@@ -8,7 +8,7 @@ import torch
 from _scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
-bench = load_script("scripts/bench_released.py", "bench_released")
+bench = load_script("tools/bench_released.py", "bench_released")
 
 
 @pytest.fixture(autouse=True)
@@ -59,7 +59,7 @@ def test_clip_is_deterministic_uint8_and_exact_stereo():
 
 
 def test_reference_encoding_round_trips_within_the_quantum():
-    from ppmstereo.convert.release_runner import decode_reference, encode_reference
+    from release_runner import decode_reference, encode_reference
 
     g = torch.Generator().manual_seed(0)
     x = torch.randn(3, 7, 11, generator=g).cumsum(-1) * 20  # smooth rows, values up to ~hundreds

@@ -21,7 +21,7 @@ from ppmstereo.data.dynamic_replica import ClipTable, DynamicReplica
 from ppmstereo.data.errors import DatasetFormatError
 from test_data_loaders import _dr_tree
 
-startup = load_script("scripts/measure_dr_startup.py", "measure_dr_startup_test")
+startup = load_script("tools/measure_dr_startup.py", "measure_dr_startup_test")
 
 
 @pytest.fixture

@@ -300,7 +300,7 @@ def test_build_dataset_mixture_from_config(tmp_path):
 
 
 def _load_script():
-    return load_script("scripts/make_synthetic.py", "make_synthetic")
+    return load_script("tools/make_synthetic.py", "make_synthetic")
 
 
 @pytest.mark.parametrize("layout", ["sceneflow", "sintel"])

@@ -132,12 +132,12 @@ PARSERS = {
     "profile_train_step.py": lambda m, a: m.parse_args(a),
     "convert_checkpoint.py": lambda m, a: m.parse_args(a, m.ARCHS),
 }
-SCRIPT_CMDS = [(p, c) for p, c in COMMANDS if any(t.startswith("scripts/") and t.endswith(".py") for t in c)]
+SCRIPT_CMDS = [(p, c) for p, c in COMMANDS if any(t.startswith(("scripts/", "tools/")) and t.endswith(".py") for t in c)]
 
 
 @pytest.mark.parametrize("page,tokens", SCRIPT_CMDS, ids=[f"{p}:{' '.join(c)[:60]}" for p, c in SCRIPT_CMDS])
 def test_script_arguments_parse(page, tokens):
-    i = next(i for i, t in enumerate(tokens) if t.startswith("scripts/") and t.endswith(".py"))
+    i = next(i for i, t in enumerate(tokens) if t.startswith(("scripts/", "tools/")) and t.endswith(".py"))
     script = Path(tokens[i]).name
     assert (ROOT / tokens[i]).is_file(), f"{page}: no script {tokens[i]}"
     args = []
@@ -148,7 +148,7 @@ def test_script_arguments_parse(page, tokens):
 
         build_parser().parse_args(args)
     elif script in PARSERS:
-        PARSERS[script](load_script(f"scripts/{script}", script[:-3] + "_docs"), args)
+        PARSERS[script](load_script(tokens[i], script[:-3] + "_docs"), args)
 
 
 def _numbers(text: str) -> set[str]:
@@ -169,7 +169,7 @@ def test_the_repository_cites_only_what_ships():
     files or issue numbers that do not ship with the repository."""
     pattern = re.compile(r"DESIGN\.md|STYLE\.md|\.\./shared|\bissues? \d+\b|\(issue\b")
     found = []
-    for folder in ("ppmstereo", "configs", "scripts", "tests", "docs"):
+    for folder in ("ppmstereo", "configs", "scripts", "tools", "tests", "docs"):
         for path in sorted((ROOT / folder).rglob("*")):
             if path.suffix in (".py", ".yaml", ".md", ".txt") and path.name != "test_docs.py":
                 for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):

@@ -3,7 +3,7 @@
 ``tests/data/equivalence_grid/<arch>__<case>.npz`` hold the released code's outputs (cocowy1/PPMStereo
 @69e9e5e, facebookresearch/dynamic_stereo @c5077aa; fp32, CPU) for the equivalence rule's weights of
 seed 1 over a grid of clip lengths, heights, widths and iteration counts, written by
-``scripts/make_equivalence_grid.py`` (which says how). The grid's widths 288, 320 and 960 make a level
+``tools/make_equivalence_grid.py`` (which says how). The grid's widths 288, 320 and 960 make a level
 of the 1/8 or 1/16 correlation pyramid odd, where pooling other than the release's floor moves the
 output by up to several px; T = 1, 2, 5, 7 resize the 5-row time embedding; N = 3 and 5 are odd.
 The inputs are regenerated from their seed and checked against the stored SHA-256.
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from _converted import converted_model
-from ppmstereo.convert.release_runner import clip_sha256, load_reference, make_clip, reference_outputs
+from release_runner import clip_sha256, load_reference, make_clip, reference_outputs
 from ppmstereo.correlation import Correlation1D
 
 GRID = Path(__file__).resolve().parent / "data" / "equivalence_grid"

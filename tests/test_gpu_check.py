@@ -1,11 +1,11 @@
-"""scripts/gpu_check.py rehearsed on the CPU at tiny sizes: every step runs, the JSON is written as
+"""tools/gpu_check.py rehearsed on the CPU at tiny sizes: every step runs, the JSON is written as
 it goes and keeps what ran when a later step fails."""
 
 import json
 
 from _scripts import load_script
 
-gpu_check = load_script("scripts/gpu_check.py", "gpu_check")
+gpu_check = load_script("tools/gpu_check.py", "gpu_check")
 TINY = ["--device", "cpu", "--preset", "ppmstereo_tiny", "--height", "64", "--width", "128", "--frames", "3",
         "--batches", "1", "--window", "4", "--val-height", "64", "--val-width", "128", "--val-iters", "2"]
 

@@ -1,4 +1,4 @@
-"""The GPU dropout-probe run (scripts/gpu_probe.py) rehearsed end to end on a CPU: a few steps,
+"""The GPU dropout-probe run (tools/gpu_probe.py) rehearsed end to end on a CPU: a few steps,
 2 seeds of each of the pair as parallel processes, combined into the paired table."""
 
 import json
@@ -13,7 +13,7 @@ SMALL = ["data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.
 
 
 def test_the_probe_runs_the_pair_in_parallel_and_prints_the_paired_table(tmp_path):
-    cmd = [sys.executable, str(_runs.REPO / "scripts" / "gpu_probe.py"), "--device", "cpu", "--steps", "2",
+    cmd = [sys.executable, str(_runs.REPO / "tools" / "gpu_probe.py"), "--device", "cpu", "--steps", "2",
            "--seeds", "2", "--threads", "1", "--out", str(tmp_path), "--set", *SMALL]
     done = subprocess.run(cmd, env=_runs.env(), capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]

@@ -1,4 +1,4 @@
-"""scripts/inspect_memory.py: the heat map of picks and attention mass, its JSON, both sources."""
+"""tools/inspect_memory.py: the heat map of picks and attention mass, its JSON, both sources."""
 
 import json
 from pathlib import Path
@@ -18,7 +18,7 @@ SMALL = ["data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.
 
 @pytest.fixture(scope="module")
 def inspect():
-    return load_script("scripts/inspect_memory.py", "inspect_memory_script")
+    return load_script("tools/inspect_memory.py", "inspect_memory_script")
 
 
 def test_mass_matrix_places_mass_at_picked_frames(inspect):

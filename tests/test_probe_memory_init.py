@@ -1,4 +1,4 @@
-"""scripts/probe_memory_init.py: the init measurements behind the tiny preset's memory init."""
+"""tools/probe_memory_init.py: the init measurements behind the tiny preset's memory init."""
 
 import json
 import subprocess
@@ -12,7 +12,7 @@ SMALL = "data.synthetic.height=32,data.synthetic.width=64,train.batch_size=1"
 def test_released_init_is_uniform_and_tied_gain_is_not(tmp_path):
     out = tmp_path / "probe.json"
     cmd = [
-        sys.executable, str(ROOT / "scripts/probe_memory_init.py"), "--batches", "2", "--json", str(out),
+        sys.executable, str(ROOT / "tools/probe_memory_init.py"), "--batches", "2", "--json", str(out),
         "--variant", f"released:{SMALL}",
         "--variant", f"ours:{SMALL},model.memory.qk_init=tied,model.memory.qk_init_gain=10.0,model.memory.v_init=identity",
     ]
@@ -31,6 +31,6 @@ def test_released_init_is_uniform_and_tied_gain_is_not(tmp_path):
 
 
 def test_bad_variant_is_a_usage_error():
-    res = subprocess.run([sys.executable, str(ROOT / "scripts/probe_memory_init.py"), "--variant", "nokeys"],
+    res = subprocess.run([sys.executable, str(ROOT / "tools/probe_memory_init.py"), "--variant", "nokeys"],
                          capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert res.returncode == 2 and "NAME:KEY=VALUE" in res.stderr

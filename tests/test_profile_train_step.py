@@ -1,11 +1,11 @@
-"""scripts/profile_train_step.py: every part of a tiny step is timed once, exclusively (the parts
+"""tools/profile_train_step.py: every part of a tiny step is timed once, exclusively (the parts
 add up to the step's wall time), and the nested timer subtracts an inner part from its outer."""
 
 import time
 
 from _scripts import load_script
 
-profile = load_script("scripts/profile_train_step.py", "profile_train_step_test")
+profile = load_script("tools/profile_train_step.py", "profile_train_step_test")
 TINY = ["data.synthetic.height=32", "data.synthetic.width=64", "data.synthetic.num_frames=2",
         "data.synthetic.num_train=4", "model.train_iters=2", "train.batch_size=1"]
 

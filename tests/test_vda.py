@@ -1,7 +1,7 @@
 """Video Depth Anything Small, our port, against upstream's code (DepthAnything/Video-Depth-Anything
 @4f5ae23) at the equivalence rule's weights.
 
-``tests/data/vda/upstream_vda.npz`` was made by ``scripts/make_vda_reference.py`` from a clone:
+``tests/data/vda/upstream_vda.npz`` was made by ``tools/make_vda_reference.py`` from a clone:
 upstream's ``forward`` and its head tensors on two stored inputs (B = 1, T = 3, 28x56 and B = 2,
 T = 2, 42x28), weights by ``rule_tensor("backbone." + name)`` (the frame tables keep their sinusoid).
 """

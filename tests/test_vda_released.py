@@ -2,7 +2,7 @@
 the preset's behaviour: frozen VDA, refusals, one training step.
 
 ``tests/data/vda/released_vfm.npz`` and ``released_ppmstereo_vda.npz`` were made by
-``scripts/make_vda_reference.py``: the release's ``MultiLevelEncoder_VFM`` on stored views and
+``tools/make_vda_reference.py``: the release's ``MultiLevelEncoder_VFM`` on stored views and
 taps, and the release's whole ``PPMStereo_VDA`` with its ``backbone`` replaced by upstream VDA's
 reading-A taps (rule weights named ``backbone.*``), on ``make_clip`` (T = 2, 64x256, N = 2).
 """
@@ -17,7 +17,7 @@ import torch
 from ppmstereo.config import load_config
 from ppmstereo.convert.api import ARCHS
 from ppmstereo.convert.mapping import convert_state_dict
-from ppmstereo.convert.release_runner import make_clip
+from release_runner import make_clip
 from ppmstereo.convert.rule_weights import rule_state_dict, rule_tensor
 from ppmstereo.backbones.vda.model import VideoDepthAnythingS
 from ppmstereo.encoder.vda_fpn import VFMFeatureEncoder

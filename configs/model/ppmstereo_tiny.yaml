@@ -42,7 +42,7 @@ model:
     conf_hidden: 32
   memory:
     qk_dim: 32
-    # Ours (docs/results.md; scripts/probe_memory_init.py): with PyTorch's default conv init the read-out
+    # Ours (docs/results.md; tools/probe_memory_init.py): with PyTorch's default conv init the read-out
     # attention is uniform at init (entropy/log #keys = 1.0000, logit std 0.01), i.e. a constant.
     # Tied q/k rows at 10x make the logits a context similarity (entropy 0.43-0.81, logit std
     # 1.3-2.3), and v = F_cost makes the read-out an average of the picked frames' cost features.

@@ -43,7 +43,7 @@ class ArchInfo:
         manifest: its tensor list, a file of ``ppmstereo/convert/manifests/``.
         preset: the model config that reproduces it, a file of ``configs/model/``.
         files: the authors' published file names -> their training setting (Table 1's column).
-        speed_target: ours / released CPU time that ``scripts/bench_released.py`` holds us to,
+        speed_target: ours / released CPU time that ``tools/bench_released.py`` holds us to,
             or None (no released code to time against).
     """
 

@@ -9,7 +9,7 @@ resumes. The pace: the paper trains 180k steps in about
 4.5 days on 8 A100s at 2 clips of 5 frames at 320x512 per GPU, i.e. a fixed time per frame-pixel
 per GPU-iteration; the projection scales that by this recipe's frames x pixels per GPU per step
 and its ``model.train_iters`` / 10. It is a scaling, not a measurement: the architecture, the
-precision and the card change the real pace (``scripts/gpu_check.py`` measures a step).
+precision and the card change the real pace (``tools/gpu_check.py`` measures a step).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Where a training step of a recipe spends its time, part by part (docs/benchmarks.md).
 
-    python scripts/profile_train_step.py --steps 20            # the embedded default (python train.py)
+    python tools/profile_train_step.py --steps 20            # the embedded default (python train.py)
 
 Runs ``--steps`` real steps of the recipe's training loop pieces (the trainer ``train.py`` builds:
 its loader, model, loss, AdamW, schedule) in this process, after ``--warmup`` steps, and times:

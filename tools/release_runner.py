@@ -1,6 +1,6 @@
 """Running the released networks from a scratch copy, for side-by-side checks of our port.
 
-Used by ``scripts/bench_released.py`` (speed) and ``scripts/make_equivalence_grid.py`` (the
+Used by ``tools/bench_released.py`` (speed) and ``tools/make_equivalence_grid.py`` (the
 reference outputs that ``tests/test_equivalence_grid.py`` compares against). Nothing here is
 imported by the model, training or evaluation code, and nothing of the releases ships with
 ppmstereo: the user passes paths to two clones,
@@ -89,7 +89,7 @@ PPM_PATCHES = (
      "pass  # ppmstereo release_runner: pretrained load skipped, the checkpoint carries these tensors", 1),
 )
 
-FLASH_SHIM = '''"""Stand-in for flash_attn on a CPU (written by ppmstereo.convert.release_runner)."""
+FLASH_SHIM = '''"""Stand-in for flash_attn on a CPU (written by release_runner)."""
 import torch.nn.functional as F
 
 
@@ -106,7 +106,7 @@ def flash_attn_qkvpacked_func(*args, **kwargs):
     raise NotImplementedError("stand-in: flash_attn_qkvpacked_func is not used by PPMStereo")
 '''
 
-TIMM_SHIM = '''"""Stand-in for timm.models.layers (written by ppmstereo.convert.release_runner)."""
+TIMM_SHIM = '''"""Stand-in for timm.models.layers (written by release_runner)."""
 import torch
 from torch import nn
 
@@ -130,7 +130,7 @@ class DropPath(nn.Module):
         return x * (mask / keep if self.scale_by_keep else mask)
 '''
 
-TIMM_INIT = ('"""Stand-in for timm (ppmstereo.convert.release_runner)."""\nfrom timm import models  # noqa: F401\n\n\n'
+TIMM_INIT = ('"""Stand-in for timm (release_runner)."""\nfrom timm import models  # noqa: F401\n\n\n'
              "def create_model(*args, **kwargs):\n    raise RuntimeError('stand-in: timm.create_model')\n")
 
 
@@ -339,7 +339,7 @@ def decode_reference(blob: np.ndarray, shape: Sequence[int], quantum: float) -> 
 
 
 def load_reference(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """(meta, decoded maps) of one reference case written by ``scripts/make_equivalence_grid.py``:
+    """(meta, decoded maps) of one reference case written by ``tools/make_equivalence_grid.py``:
     an npz of a JSON ``meta`` string (with ``quantum`` and the ``shapes`` of the maps) and one
     :func:`encode_reference` array per map."""
     with np.load(path) as z:

@@ -1,6 +1,6 @@
 """Start-up cost of the Dynamic Replica training set at full size (docs/benchmarks.md).
 
-    python scripts/measure_dr_startup.py --root /tmp/dr_full --sequences 484 --frames 300
+    python tools/measure_dr_startup.py --root /tmp/dr_full --sequences 484 --frames 300
 
 Builds, once, a fake ``<root>/train`` of the real split's size (DynamicStereo's train split:
 484 sequences of 300 stereo frames, 290 400 annotations): an index whose annotations carry every

@@ -1,7 +1,7 @@
 """What a stop has to fit into its grace (docs/cluster.md): one training step of the paper preset,
 writing its ``last.pt``, and one validation sequence, on this machine.
 
-    python scripts/measure_stop_path.py --out /tmp/stop_path --frames 40 --height 96 --width 160
+    python tools/measure_stop_path.py --out /tmp/stop_path --frames 40 --height 96 --width 160
 
 The training step is the loop's (forward at the recipe's iterations, loss, backward, clipping,
 AdamW), batch 1 of ``--step-frames`` frames at ``--height`` x ``--width`` in fp32, the second of
@@ -13,7 +13,7 @@ system to read the number that matters). The validation sequence is ``--frames``
 random images through the evaluation's windowed inference (20-frame windows, stride 10, 20
 iterations, fp32): the recipes validate 40-frame Dynamic Replica sequences at 720x1280, which a
 2-core CPU cannot run in its memory, so the CPU number is at ``--height`` x ``--width`` and
-scales with the pixel count; a GPU's number comes from ``scripts/gpu_check.py``.
+scales with the pixel count; a GPU's number comes from ``tools/gpu_check.py``.
 """
 
 from __future__ import annotations

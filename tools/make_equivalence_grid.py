@@ -1,12 +1,12 @@
 """Reference outputs of the released networks over a grid of input sizes, for the equivalence tests.
 
-    python scripts/make_equivalence_grid.py --released-ppm PPM_CLONE --released-ds DS_CLONE \
+    python tools/make_equivalence_grid.py --released-ppm PPM_CLONE --released-ds DS_CLONE \
         --released-site SITE_DIR --out tests/data/equivalence_grid
 
 For every case of ``CASES`` (clip length T, height, width, iterations N) and each released network
 (``ppmstereo_official`` against cocowy1/PPMStereo @69e9e5e, ``dynamicstereo`` against
 facebookresearch/dynamic_stereo @c5077aa), the released code runs from a scratch copy
-(``ppmstereo.convert.release_runner``: SDPA for ``flash_attn``, fp32, no absolute-path weight load)
+(``release_runner``: SDPA for ``flash_attn``, fp32, no absolute-path weight load)
 with the equivalence rule's weights (``--seed``, default 1; the single-size references use 0),
 loaded by name with ``strict=True``, on the test clip of ``release_runner.make_clip`` (smooth
 texture at 6 px disparity, a square at 12 px), batch 1, eval mode, ``forward(test_mode=False)``,
@@ -29,7 +29,7 @@ Each case becomes ``OUT/<arch>__<case>.npz``:
 
 The script then runs our converted presets on the same inputs and prints max |ours - released|
 per case (target 1e-3 px), the machine and the time each side took. ``--cases`` picks a subset,
-``--networks`` one network. Requirements of the released side as for ``scripts/bench_released.py``
+``--networks`` one network. Requirements of the released side as for ``tools/bench_released.py``
 (``pip install --no-deps --target DIR einops unfoldNd``).
 """
 
@@ -49,7 +49,7 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
-from ppmstereo.convert.release_runner import (
+from release_runner import (
     NETWORKS,
     TITLE,
     ReleaseError,

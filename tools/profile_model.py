@@ -1,9 +1,9 @@
 """Profile PPMStereo: parameters, multiply-accumulates, forward time, peak memory, arithmetic rate.
 
-    python scripts/profile_model.py --config configs/model/ppmstereo.yaml \
+    python tools/profile_model.py --config configs/model/ppmstereo.yaml \
         --height 128 --width 256 --frames 5 --iters 10
-    python scripts/profile_model.py --config configs/model/ppmstereo.yaml --memory-scaling
-    python scripts/profile_model.py --config configs/train/sceneflow.yaml --train-memory \
+    python tools/profile_model.py --config configs/model/ppmstereo.yaml --memory-scaling
+    python tools/profile_model.py --config configs/train/sceneflow.yaml --train-memory \
         --height 320 --width 512 --frames 5 --batches 1 2 --amps bf16 none
 
 MACs come from ``torch.utils.flop_counter.FlopCounterMode`` (MAC = FLOP / 2; convolutions,

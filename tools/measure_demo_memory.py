@@ -4,7 +4,7 @@ Writes a side-by-side mp4 of a textured panning scene for each length (frames ar
 written one at a time), runs the demo on it in a fresh process and reports that process's peak
 resident set size (``wait4`` rusage ``ru_maxrss``) and its frames per second::
 
-    python scripts/measure_demo_memory.py --frames 50 500 --modes streaming windowed
+    python tools/measure_demo_memory.py --frames 50 500 --modes streaming windowed
 
 Without ``--checkpoint`` the tiny preset with random weights is used (memory and speed do not
 depend on the weights). Everything goes to a temporary folder that is removed afterwards.

@@ -1,6 +1,6 @@
 """The dropout probe's decisive pair on one GPU: does the memory carry information? (docs/memory.md)
 
-    python scripts/gpu_probe.py --out runs/gpu_probe            # on a GPU: 2 configs x 3 seeds x 1000 steps
+    python tools/gpu_probe.py --out runs/gpu_probe            # on a GPU: 2 configs x 3 seeds x 1000 steps
 
 The pair is ``configs/control/blind_ppm_open.yaml`` (every path between frames off except the
 memory, its read-out gate open from step 0) against ``configs/control/blind.yaml`` (no path

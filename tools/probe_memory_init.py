@@ -1,7 +1,7 @@
 """Does the memory read-out get a learning signal at initialisation?
 
-    python scripts/probe_memory_init.py                      # the variants below, 8 batches each
-    python scripts/probe_memory_init.py --variant "mine:model.memory.qk_init=tied,model.memory.qk_init_gain=3"
+    python tools/probe_memory_init.py                      # the variants below, 8 batches each
+    python tools/probe_memory_init.py --variant "mine:model.memory.qk_init=tied,model.memory.qk_init_gain=3"
 
 The read-out gain starts at 0 (``F_agg = F_cost + α·softmax(q k'ᵀ/√D) v'``, α = 0 as in the
 paper), so at the start only α receives a gradient, ``dL/dα = <dL/dF_agg, out>``, and it is

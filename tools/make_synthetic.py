@@ -2,7 +2,7 @@
 
 Example::
 
-    python scripts/make_synthetic.py --out datasets/synthetic_sf --split test --layout sceneflow
+    python tools/make_synthetic.py --out datasets/synthetic_sf --split test --layout sceneflow
     python evaluate.py --config configs/eval/... data.roots.sceneflow=datasets/synthetic_sf
 """
 

@@ -1,7 +1,7 @@
 """One prepared check of the GPU path, cheapest first, its JSON written after every step.
 
-    python scripts/gpu_check.py --out gpu_check.json                 # on a GPU machine
-    python scripts/gpu_check.py --device cpu --preset ppmstereo_tiny --height 64 --width 128 \
+    python tools/gpu_check.py --out gpu_check.json                 # on a GPU machine
+    python tools/gpu_check.py --device cpu --preset ppmstereo_tiny --height 64 --width 128 \
         --batches 1 --out /tmp/gpu_check.json                         # the same steps, tiny, on a CPU
 
 A GPU may be lent for a few minutes, start-up included, so the checks run in this order and the

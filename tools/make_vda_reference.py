@@ -1,6 +1,6 @@
 """Reference outputs for the PPMStereo_VDA port, from the upstream and released code.
 
-    python scripts/make_vda_reference.py --vda VDA_CLONE --released-ppm PPM_CLONE \
+    python tools/make_vda_reference.py --vda VDA_CLONE --released-ppm PPM_CLONE \
         --released-site SITE_DIR --out tests/data/vda
 
 ``VDA_CLONE`` is DepthAnything/Video-Depth-Anything (commit 4f5ae23), ``PPM_CLONE``
@@ -11,7 +11,7 @@ stubbed where missing (``tqdm``, ``torchvision``, ``easydict``; ``cv2`` if absen
 released ``ppmstereo_VDA.py`` only what a CPU needs is changed: the VDA file load from
 ``./ckpt`` is skipped (and, as for the equivalence grid, the ConvNeXt context's), ``.to('cuda')`` dropped, and the bf16 casts around ``flash_attn_func``
 removed (SDPA stands in for ``flash_attn``, and ``timm``'s two names where timm is
-missing, as for the equivalence grid: ``ppmstereo.convert.release_runner``). Weights are the equivalence rule's
+missing, as for the equivalence grid: ``release_runner``). Weights are the equivalence rule's
 (``ppmstereo.convert.rule_weights``, seed 0) by the release's tensor names (the VDA's as
 PPMStereo_VDA's ``backbone.*``); the 8 frame tables keep their sinusoid values. Also written: the
 release's tensor manifest (``--manifest``, default ``ppmstereo/convert/manifests/ppmstereo_vda.json``). Written, float32:
@@ -49,7 +49,7 @@ import torch.nn.functional as F
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from ppmstereo.convert.release_runner import PPM_PATCHES, make_clip, timm_works, write_shims  # noqa: E402
+from release_runner import PPM_PATCHES, make_clip, timm_works, write_shims  # noqa: E402
 from ppmstereo.convert.rule_weights import rule_tensor  # noqa: E402
 
 VDA_INPUTS = {"vda_a": (1, 3, 28, 56), "vda_b": (2, 2, 42, 28)}  # (B, T, H, W)

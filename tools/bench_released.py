@@ -1,6 +1,6 @@
 """Speed, side by side: our released-network presets against the released code, on one input.
 
-    python scripts/bench_released.py --released-ppm PPM_CLONE --released-ds DS_CLONE \
+    python tools/bench_released.py --released-ppm PPM_CLONE --released-ds DS_CLONE \
         --released-site SITE_DIR
 
 For each network (``ppmstereo_official`` against cocowy1/PPMStereo @69e9e5e, ``dynamicstereo``
@@ -33,7 +33,7 @@ modules under them) and the operators with the most self time (two more forwards
 
 The released code runs from a scratch copy made at run time in a temporary folder (never from,
 or into, this repository), with the changes it needs on a CPU and no others, as
-``ppmstereo.convert.release_runner`` describes: SDPA in place of ``flash_attn``, fp32 (its bf16
+``release_runner`` describes: SDPA in place of ``flash_attn``, fp32 (its bf16
 casts removed), no pretrained-weight load from an absolute path; the real ``timm`` or a stand-in
 (the report's first lines say which). The released side needs ``einops`` and ``unfoldNd``, which
 are not ppmstereo dependencies (keep them out of the main environment)::
@@ -68,7 +68,7 @@ from typing import Any, Callable, Optional
 
 import torch
 
-from ppmstereo.convert.release_runner import (
+from release_runner import (
     NETWORKS,
     RELEASED,
     TITLE,

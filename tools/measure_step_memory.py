@@ -1,6 +1,6 @@
 """Peak memory of one CPU training step per memory policy (the read-out's kernel shows here).
 
-    python scripts/measure_step_memory.py --policies none latest xmem rmem ppm --frames 8 --k 5 \
+    python tools/measure_step_memory.py --policies none latest xmem rmem ppm --frames 8 --k 5 \
         --height 128 --width 256
 
 Each policy runs in a fresh process: the model (``--config``, default the tiny preset) is built,
@@ -8,7 +8,7 @@ one clip of random frames made, and one training step (forward at ``--iters``, b
 Reported: the peak RSS of the process (``ru_maxrss``), the RSS before the step, and their
 difference, i.e. what the step itself added at its peak (activations kept for backward, the
 attention's work buffers, gradients). CPU only; a GPU's memory is sized by
-``scripts/profile_model.py``. Run it on an otherwise idle machine: RSS is the process's own, but
+``tools/profile_model.py``. Run it on an otherwise idle machine: RSS is the process's own, but
 the allocator's reuse depends on the order of allocations, so compare policies within one run.
 """
 

@@ -1,10 +1,10 @@
 """See the memory: which frames each query frame picked, and the attention mass it gave them.
 
-    python scripts/inspect_memory.py runs/synthetic_tiny/checkpoints/last.pt
-    python scripts/inspect_memory.py CHECKPOINT --split test --index 3 --frames 20 --out runs/inspect
-    python scripts/inspect_memory.py --init configs/train/synthetic.yaml --set model.memory.qk_init=tied
-    python scripts/inspect_memory.py CHECKPOINT --clips 0 1 2 3      # summary over 4 clips, map of the first
-    python scripts/inspect_memory.py CHECKPOINT --clips 0 1 2 3 --knockout   # EPE with the read-out off
+    python tools/inspect_memory.py runs/synthetic_tiny/checkpoints/last.pt
+    python tools/inspect_memory.py CHECKPOINT --split test --index 3 --frames 20 --out runs/inspect
+    python tools/inspect_memory.py --init configs/train/synthetic.yaml --set model.memory.qk_init=tied
+    python tools/inspect_memory.py CHECKPOINT --clips 0 1 2 3      # summary over 4 clips, map of the first
+    python tools/inspect_memory.py CHECKPOINT --clips 0 1 2 3 --knockout   # EPE with the read-out off
 
 One clip (default: the first of the checkpoint config's synthetic test split, cut to
 ``eval.kernel_size`` frames, i.e. one evaluation window) runs once through the model in eval mode
