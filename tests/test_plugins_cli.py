@@ -1,9 +1,8 @@
 """Plug-ins reach the commands through ``imports=``: the LRU policy and the folder dataset of
 ``examples/`` are trained by ``train.py``, evaluated by ``evaluate.py`` (and the demo, ``--imports``)
 in a fresh process, and a checkpoint that needs a plug-in the command did not give is one line
-naming the file. A loader
-worker started by ``spawn`` reads a plug-in's dataset. (The one-node job script resumes such a
-run on a real Slurm: tests/test_slurm.py.)"""
+naming the file. A loader worker started by ``spawn`` reads a plug-in's dataset. (The one-node job
+script resumes such a run on a real Slurm: tests/test_slurm.py.)"""
 
 import json
 import subprocess
