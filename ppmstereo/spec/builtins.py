@@ -9,7 +9,7 @@ imports no torch. A plug-in registers its own names the same way from its own fi
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Mapping, Optional
+from typing import Any, Mapping, Optional
 
 from ppmstereo.spec.catalog import register
 
@@ -53,6 +53,11 @@ class ArchInfo:
     preset: str
     files: Mapping[str, str] = field(default_factory=dict)
     speed_target: Optional[float] = None
+
+
+def spec_options(entry: Any) -> tuple[str, ...]:
+    """The :data:`SPEC_OPTIONS` a dataset entry reads (none when it was registered without facts)."""
+    return entry.info.spec_options if isinstance(entry.info, DatasetInfo) else ()
 
 
 #: ``convert_checkpoint(..., setting=)`` -> the training setting it records
@@ -148,4 +153,4 @@ register("arch", "ppmstereo_vda", "ppmstereo.convert.specs.ppmstereo_vda:SPEC",
          info=ArchInfo(label="PPMStereo_VDA", title="PPMStereo_VDA", manifest="ppmstereo_vda.json",
                        preset="ppmstereo_vda.yaml"))
 
-__all__ = ["SETTINGS", "SPEC_OPTIONS", "ArchInfo", "DatasetInfo", "PPMOptions", "RMemOptions", "RandomOptions"]
+__all__ = ["SETTINGS", "SPEC_OPTIONS", "spec_options", "ArchInfo", "DatasetInfo", "PPMOptions", "RMemOptions", "RandomOptions"]

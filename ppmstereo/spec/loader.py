@@ -49,9 +49,10 @@ def _read_yaml(path: Path, seen: tuple[Path, ...], imports: Optional[list] = Non
     merged = OmegaConf.create({})
     for base in bases:
         merged = OmegaConf.merge(merged, _read_yaml(path.parent / str(base), (*seen, path), imports))
-    own = _pop_imports(node, path.parent, str(path))
-    if imports is not None:
-        imports += own
+    if imports is not None:  # resolved only when collected (read_yaml_tree only wants the keys)
+        imports += _pop_imports(node, path.parent, str(path))
+    else:
+        node.pop("imports", None)
     return OmegaConf.merge(merged, node)
 
 

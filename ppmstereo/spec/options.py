@@ -71,16 +71,10 @@ def option_values(entry: Entry, given: Optional[Mapping[str, Any]], prefix: str)
     return entry.options(**values)
 
 
-def _node(cfg: Any, path: str) -> Any:
-    for part in path.split("."):
-        cfg = cfg[part]
-    return cfg
-
-
 def kind_options(cfg: Any, spec: KindKey) -> dict[str, dict[str, Any]]:
     """Check ``spec``'s name and every name under its ``options``; return the stored options:
     ``{name in use: its values}``, or nothing when that name has no options."""
-    node = _node(cfg, spec.node)
+    node = OmegaConf.select(cfg, spec.node)
     active = lookup(spec.kind, node[spec.field], spec.key)
     given = dict(node.get("options") or {})
     for name, values in given.items():  # a name not in use is checked too: a typo is found now
@@ -92,7 +86,7 @@ def kind_options(cfg: Any, spec: KindKey) -> dict[str, dict[str, Any]]:
 
 def check_datasets(cfg: Any) -> None:
     """Every ``data.<split>[i].name`` is a registered dataset that reads the spec options it sets."""
-    from ppmstereo.spec.builtins import SPEC_OPTIONS
+    from ppmstereo.spec.builtins import SPEC_OPTIONS, spec_options
     from ppmstereo.spec.schema import DatasetSpec
 
     default = DatasetSpec()
@@ -100,7 +94,7 @@ def check_datasets(cfg: Any) -> None:
         for i, spec in enumerate(cfg["data"][split] or []):
             key = f"data.{split}[{i}]"
             entry = lookup("dataset", spec["name"], f"{key}.name")
-            reads = entry.info.spec_options if entry.info is not None else ()
+            reads = spec_options(entry)
             for option in SPEC_OPTIONS:
                 value = spec.get(option, getattr(default, option))
                 value = OmegaConf.to_container(value) if OmegaConf.is_config(value) else value

@@ -44,10 +44,11 @@ class RecipePlan:
 
 
 def _describe(spec: Any) -> str:
+    from ppmstereo.spec.builtins import spec_options
     from ppmstereo.spec.catalog import lookup
 
     text = f"{spec.name} {spec.split}"
-    if "passes" in lookup("dataset", spec.name).info.spec_options:
+    if "passes" in spec_options(lookup("dataset", spec.name)):
         text += f" [{', '.join(spec.passes)}]"
     if spec.windows != "first":
         text += f" windows={spec.windows}"

@@ -40,9 +40,9 @@ ppm_check_repo() {
 # STATE STEP STEPS JOB_ID RESTART of the run the train.py arguments name: train.py --status reads
 # the config (torch-free, a fraction of a second; docs/cluster.md) and the run's status.json.
 ppm_status() {
-    local line s1 s2 s3 s4 s5
+    local line s1 s2 s3 s4 s5 path
     line=$(python "$PPM_REPO/train.py" "${PPM_ARGS[@]}" --status) || return 1
-    read -r s1 s2 s3 s4 s5 _path <<< "$line"  # the path (last) may hold spaces
+    read -r s1 s2 s3 s4 s5 path <<< "$line"  # the path (last) may hold spaces
     echo "$s1 $s2 $s3 $s4 $s5"
 }
 
